@@ -1,0 +1,1 @@
+//! A batch of environments stepped in parallel with rayon.

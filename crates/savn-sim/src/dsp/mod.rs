@@ -1,0 +1,2 @@
+//! Signal processing: FFT convolution and the STFT spectrogram (rustfft / realfft), with plans
+//! built once and buffers reused.

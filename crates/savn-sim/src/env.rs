@@ -1,0 +1,1 @@
+//! One environment: reset from an episode, step, reward, termination and metrics.

@@ -1,0 +1,109 @@
+//! Named scene sets with disjoint train / val / test scenes.
+
+use serde::{Deserialize, Serialize};
+
+use super::generate::{generate, LayoutKind};
+use super::Scene;
+use crate::error::{Result, SimError};
+
+/// Which scenes a run uses: a procedural set from a seed (default 9 / 4 / 5 scenes as in the
+/// report's Replica protocol).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SceneSetConfig {
+    /// Set name; "procedural" is the built-in generator.
+    pub name: String,
+    pub seed: u64,
+    pub train: usize,
+    pub val: usize,
+    pub test: usize,
+}
+
+impl Default for SceneSetConfig {
+    fn default() -> Self {
+        SceneSetConfig {
+            name: "procedural".into(),
+            seed: 0,
+            train: 9,
+            val: 4,
+            test: 5,
+        }
+    }
+}
+
+/// Layout kinds in the order scenes cycle through them (like Replica: mostly apartments,
+/// some offices, a hotel room, single rooms).
+const KIND_CYCLE: [LayoutKind; 6] = [
+    LayoutKind::Apartment,
+    LayoutKind::Office,
+    LayoutKind::Apartment,
+    LayoutKind::Hotel,
+    LayoutKind::Apartment,
+    LayoutKind::Room,
+];
+
+impl SceneSetConfig {
+    pub fn check(&self) -> Result<()> {
+        if self.name != "procedural" {
+            return Err(SimError::config(
+                "scenes.name",
+                format!("expected `procedural`, got `{}`", self.name),
+            ));
+        }
+        for (k, v) in [
+            ("scenes.train", self.train),
+            ("scenes.val", self.val),
+            ("scenes.test", self.test),
+        ] {
+            if v > 1000 {
+                return Err(SimError::config(
+                    k,
+                    format!("expected at most 1000 scenes, got {v}"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// (global scene index, scene id) of every scene of `split`; indices are disjoint across splits.
+    pub fn split_ids(&self, split: &str) -> Result<Vec<(usize, String)>> {
+        let (lo, n) = match split {
+            "train" => (0, self.train),
+            "val" => (self.train, self.val),
+            "test" => (self.train + self.val, self.test),
+            other => {
+                return Err(SimError::config(
+                    "split",
+                    format!("expected train, val or test, got `{other}`"),
+                ))
+            }
+        };
+        Ok((lo..lo + n)
+            .map(|i| {
+                (
+                    i,
+                    format!(
+                        "{}-{split}-{i:02}-{}",
+                        self.name,
+                        KIND_CYCLE[i % KIND_CYCLE.len()].name()
+                    ),
+                )
+            })
+            .collect())
+    }
+
+    /// Generates the scenes of `split`.
+    pub fn build(&self, split: &str) -> Result<Vec<Scene>> {
+        self.check()?;
+        self.split_ids(split)?
+            .into_iter()
+            .map(|(i, id)| {
+                generate(
+                    KIND_CYCLE[i % KIND_CYCLE.len()],
+                    crate::util::splitmix(self.seed ^ (i as u64) << 20),
+                    &id,
+                )
+            })
+            .collect()
+    }
+}
