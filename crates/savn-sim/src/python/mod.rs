@@ -1,0 +1,234 @@
+//! PyO3 bindings (feature `python`, enabled by maturin). Thin: convert arguments, release the
+//! GIL around core calls, map [`SimError`] to Python exceptions in one place ([`to_py`]).
+//! Feature areas live in submodules, each with a `register` function.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use pyo3::create_exception;
+use pyo3::exceptions::{PyFileNotFoundError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::nav::{NavConfig, NavGraph};
+use crate::scene::generate::{generate, LayoutKind};
+use crate::scene::Scene;
+use crate::sensors::SceneEntry;
+use crate::SimError;
+
+create_exception!(_sim, SavnError, PyValueError, "Base class of savn's input errors.");
+create_exception!(_sim, SceneError, SavnError, "A scene file or value is malformed.");
+create_exception!(_sim, InfeasibleError, SavnError, "A scene cannot host what was asked.");
+create_exception!(_sim, ConfigError, SavnError, "A configuration value is unknown or out of range.");
+create_exception!(_sim, DatasetError, SavnError, "An episode dataset is malformed or truncated.");
+create_exception!(_sim, ActionError, SavnError, "An action array is invalid.");
+create_exception!(_sim, AudioError, SavnError, "Audio input is invalid.");
+create_exception!(_sim, VisionError, SavnError, "A vision request is invalid.");
+
+/// The one mapping from core errors to Python exceptions.
+pub(crate) fn to_py(e: SimError) -> PyErr {
+    let msg = e.to_string();
+    match e {
+        SimError::Scene { .. } => SceneError::new_err(msg),
+        SimError::Infeasible { .. } => InfeasibleError::new_err(msg),
+        SimError::Config { .. } => ConfigError::new_err(msg),
+        SimError::Dataset { .. } => DatasetError::new_err(msg),
+        SimError::Action { .. } => ActionError::new_err(msg),
+        SimError::Audio { .. } => AudioError::new_err(msg),
+        SimError::Vision { .. } => VisionError::new_err(msg),
+        SimError::Argument { .. } => SavnError::new_err(msg),
+        SimError::Io { ref source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
+            PyFileNotFoundError::new_err(msg)
+        }
+        SimError::Io { .. } => pyo3::exceptions::PyOSError::new_err(msg),
+        SimError::Internal(_) => pyo3::exceptions::PyRuntimeError::new_err(msg),
+    }
+}
+
+/// Shorthand: core result -> Python result.
+pub(crate) trait IntoPy<T> {
+    fn py_err(self) -> PyResult<T>;
+}
+
+impl<T> IntoPy<T> for crate::Result<T> {
+    fn py_err(self) -> PyResult<T> {
+        self.map_err(to_py)
+    }
+}
+
+/// A scene with its navigability graph (immutable, shared with the core without copies).
+#[pyclass(name = "Scene", module = "savn._sim", frozen)]
+pub struct PyScene {
+    pub(crate) inner: Arc<SceneEntry>,
+}
+
+impl PyScene {
+    pub(crate) fn from_scene(scene: Scene, nav: &NavConfig) -> crate::Result<PyScene> {
+        let graph = NavGraph::build(&scene, nav)?;
+        Ok(PyScene {
+            inner: Arc::new(SceneEntry { scene, graph }),
+        })
+    }
+}
+
+fn nav_config(grid_size: f64, agent_radius: f64) -> crate::Result<NavConfig> {
+    let nav = NavConfig {
+        grid_size,
+        agent_radius,
+        ..NavConfig::default()
+    };
+    nav.check()?;
+    Ok(nav)
+}
+
+#[pymethods]
+impl PyScene {
+    /// Scene id.
+    #[getter]
+    fn id(&self) -> String {
+        self.inner.scene.id.clone()
+    }
+    /// Layout kind (apartment, office, hotel, room, shoebox, custom...).
+    #[getter]
+    fn kind(&self) -> String {
+        self.inner.scene.kind.clone()
+    }
+    #[getter]
+    fn ceiling_height(&self) -> f64 {
+        self.inner.scene.ceiling_height
+    }
+    /// Walkable floor area of the rooms in square metres.
+    #[getter]
+    fn floor_area(&self) -> f64 {
+        self.inner.scene.floor_area()
+    }
+    /// ((xmin, ymin), (xmax, ymax)) of the plan.
+    fn bounds(&self) -> ((f64, f64), (f64, f64)) {
+        let (a, b) = self.inner.scene.bounds();
+        ((a[0], a[1]), (b[0], b[1]))
+    }
+    /// The scene as JSON text (the documented scene format).
+    fn to_json(&self) -> String {
+        self.inner.scene.to_json()
+    }
+    /// Writes the scene as JSON (atomically).
+    fn save(&self, path: PathBuf) -> PyResult<()> {
+        self.inner.scene.save(&path).py_err()
+    }
+    /// The navigability graph: dict with `positions` [n, 2] float64 (metres), `edges` [m, 2]
+    /// int64 (undirected, i < j), `grid_size`.
+    fn graph<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        use numpy::{PyArray1, PyArrayMethods};
+        let g = &self.inner.graph;
+        let pos: Vec<f64> = g.positions().iter().flat_map(|p| [p[0], p[1]]).collect();
+        let edges: Vec<i64> = g
+            .edges()
+            .iter()
+            .flat_map(|&(a, b)| [a as i64, b as i64])
+            .collect();
+        let d = PyDict::new(py);
+        d.set_item(
+            "positions",
+            PyArray1::from_vec(py, pos).reshape([g.num_nodes(), 2])?,
+        )?;
+        let m = edges.len() / 2;
+        d.set_item("edges", PyArray1::from_vec(py, edges).reshape([m, 2])?)?;
+        d.set_item("grid_size", g.grid_size())?;
+        Ok(d)
+    }
+    /// Geodesic distance in metres from every node to `goal` (inf where unreachable).
+    fn geodesic_from<'py>(
+        &self,
+        py: Python<'py>,
+        goal: u32,
+    ) -> PyResult<Bound<'py, numpy::PyArray1<f64>>> {
+        self.inner.graph.check_node(goal, "goal").py_err()?;
+        let d = py.detach(|| self.inner.graph.geodesic_from(goal));
+        Ok(numpy::PyArray1::from_vec(py, d))
+    }
+    /// Node nearest to (x, y).
+    fn nearest_node(&self, x: f64, y: f64) -> u32 {
+        self.inner.graph.nearest_node([x, y])
+    }
+    fn __repr__(&self) -> String {
+        format!(
+            "Scene(id={:?}, kind={:?}, floor_area={:.1} m2, nodes={})",
+            self.inner.scene.id,
+            self.inner.scene.kind,
+            self.inner.scene.floor_area(),
+            self.inner.graph.num_nodes()
+        )
+    }
+}
+
+#[pyfunction]
+#[pyo3(signature = (width, depth, height, absorption=0.2, scattering=0.0, grid_size=0.5, agent_radius=0.15))]
+fn scene_shoebox(
+    width: f64,
+    depth: f64,
+    height: f64,
+    absorption: f64,
+    scattering: f64,
+    grid_size: f64,
+    agent_radius: f64,
+) -> PyResult<PyScene> {
+    let nav = nav_config(grid_size, agent_radius).py_err()?;
+    let s = Scene::shoebox(width, depth, height, absorption, scattering).py_err()?;
+    PyScene::from_scene(s, &nav).py_err()
+}
+
+#[pyfunction]
+#[pyo3(signature = (kind, seed, id=None, grid_size=0.5, agent_radius=0.15))]
+fn scene_generate(
+    kind: &str,
+    seed: u64,
+    id: Option<String>,
+    grid_size: f64,
+    agent_radius: f64,
+) -> PyResult<PyScene> {
+    let k = LayoutKind::parse(kind).ok_or_else(|| {
+        SavnError::new_err(format!(
+            "`kind`: expected one of apartment, office, hotel, room, got {kind:?}"
+        ))
+    })?;
+    let nav = nav_config(grid_size, agent_radius).py_err()?;
+    let id = id.unwrap_or_else(|| format!("{kind}-{seed}"));
+    let s = generate(k, seed, &id).py_err()?;
+    PyScene::from_scene(s, &nav).py_err()
+}
+
+#[pyfunction]
+#[pyo3(signature = (path, grid_size=0.5, agent_radius=0.15))]
+fn scene_load(path: PathBuf, grid_size: f64, agent_radius: f64) -> PyResult<PyScene> {
+    let nav = nav_config(grid_size, agent_radius).py_err()?;
+    let s = Scene::load(&path).py_err()?;
+    PyScene::from_scene(s, &nav).py_err()
+}
+
+#[pyfunction]
+#[pyo3(signature = (text, grid_size=0.5, agent_radius=0.15))]
+fn scene_from_json(text: &str, grid_size: f64, agent_radius: f64) -> PyResult<PyScene> {
+    let nav = nav_config(grid_size, agent_radius).py_err()?;
+    let s = Scene::from_json(text, "<string>").py_err()?;
+    PyScene::from_scene(s, &nav).py_err()
+}
+
+#[pymodule]
+fn _sim(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add("SavnError", py.get_type::<SavnError>())?;
+    m.add("SceneError", py.get_type::<SceneError>())?;
+    m.add("InfeasibleError", py.get_type::<InfeasibleError>())?;
+    m.add("ConfigError", py.get_type::<ConfigError>())?;
+    m.add("DatasetError", py.get_type::<DatasetError>())?;
+    m.add("ActionError", py.get_type::<ActionError>())?;
+    m.add("AudioError", py.get_type::<AudioError>())?;
+    m.add("VisionError", py.get_type::<VisionError>())?;
+    m.add_class::<PyScene>()?;
+    m.add_function(wrap_pyfunction!(scene_shoebox, m)?)?;
+    m.add_function(wrap_pyfunction!(scene_generate, m)?)?;
+    m.add_function(wrap_pyfunction!(scene_load, m)?)?;
+    m.add_function(wrap_pyfunction!(scene_from_json, m)?)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

@@ -1,0 +1,44 @@
+"""savn: Semantic AudioGoal navigation simulator and training stack.
+
+The Rust core (`savn._sim`) generates scenes, episodes, acoustics and views; this package adds
+configuration, gymnasium environments, learning and pictures.
+"""
+
+from savn._sim import (
+    ActionError,
+    AudioError,
+    ConfigError,
+    DatasetError,
+    InfeasibleError,
+    SavnError,
+    SceneError,
+    VisionError,
+)
+from savn._sim import __version__ as __version__
+
+__all__ = [
+    "ActionError",
+    "AudioError",
+    "ConfigError",
+    "DatasetError",
+    "InfeasibleError",
+    "SavnError",
+    "SceneError",
+    "VisionError",
+    "make_env",
+    "make_vector_env",
+]
+
+
+def make_env(config=None, **overrides):
+    """A single `gymnasium.Env` over the Rust simulator (see `savn.envs.SavnEnv`)."""
+    from savn.envs import make_env as _make_env
+
+    return _make_env(config, **overrides)
+
+
+def make_vector_env(config=None, num_envs=4, **overrides):
+    """A `gymnasium.vector.VectorEnv` of `num_envs` environments stepped in parallel in Rust."""
+    from savn.envs import make_vector_env as _make_vector_env
+
+    return _make_vector_env(config, num_envs, **overrides)
