@@ -266,18 +266,18 @@ impl Batch {
             })
     }
 
-    /// Reseeds (if `seed` is given) and starts a new episode in every env; fills the
-    /// observations and info.
+    /// Starts a new episode in every env and fills the observations and info. With a `seed`,
+    /// env `i`'s RNG restarts from `(seed, i)` (and sequential datasets from their first
+    /// episode); without one, the RNGs continue, so successive resets give new episodes.
     pub fn reset(&mut self, seed: Option<u64>) -> Result<()> {
-        if let Some(s) = seed {
-            self.cfg.seed = s;
+        if let Some(seed) = seed {
+            self.cfg.seed = seed;
+            for (i, slot) in self.slots.iter_mut().enumerate() {
+                slot.rng = rng_from(&[seed, i as u64]);
+                slot.cursor = 0;
+            }
         }
-        let seed = self.cfg.seed;
         let n = self.slots.len();
-        for (i, slot) in self.slots.iter_mut().enumerate() {
-            slot.rng = rng_from(&[seed, i as u64]);
-            slot.cursor = 0;
-        }
         self.run(None, n)
     }
 
@@ -468,4 +468,80 @@ fn next_episode(
             Ok(eps[k].clone())
         }
     }
+}
+
+/// Generates the scenes of `cfg.split` of `cfg.scenes` with their graphs (in parallel; the
+/// result does not depend on the thread count).
+pub fn build_scenes(cfg: &EnvConfig, split: &str) -> Result<Vec<Arc<SceneEntry>>> {
+    cfg.scenes.check()?;
+    let ids = cfg.scenes.split_ids(split)?;
+    if ids.is_empty() {
+        return Err(SimError::config(
+            format!("scenes.{split}"),
+            "expected at least one scene in the split",
+        ));
+    }
+    ids.into_par_iter()
+        .map(|(i, _)| {
+            let scene = cfg.scenes.build_one(i)?;
+            let graph = NavGraph::build(&scene, &cfg.nav)?;
+            Ok(Arc::new(SceneEntry { scene, graph }))
+        })
+        .collect()
+}
+
+/// Matches dataset episodes to the scenes they name.
+pub fn resolve_episodes(
+    episodes: Vec<Episode>,
+    scenes: &[Arc<SceneEntry>],
+    origin: &str,
+) -> Result<Vec<(usize, Episode)>> {
+    let index: std::collections::HashMap<&str, usize> = scenes
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.scene.id.as_str(), i))
+        .collect();
+    episodes
+        .into_iter()
+        .map(|ep| match index.get(ep.scene_id.as_str()) {
+            Some(&i) => Ok((i, ep)),
+            None => Err(SimError::Dataset {
+                path: origin.into(),
+                reason: format!(
+                    "episode {} refers to scene `{}`, which is not in this split of the scene set (have: {})",
+                    ep.episode_id,
+                    ep.scene_id,
+                    scenes.iter().map(|s| s.scene.id.as_str()).collect::<Vec<_>>().join(", ")
+                ),
+            }),
+        })
+        .collect()
+}
+
+/// `num` episodes spread round-robin over `scenes` (episode k on scene k mod S, index k), in
+/// parallel; identical for any thread count.
+pub fn sample_dataset(
+    cfg: &EnvConfig,
+    scenes: &[Arc<SceneEntry>],
+    num: usize,
+    seed: u64,
+    pool: &ClipPool,
+) -> Result<Vec<Episode>> {
+    cfg.episode.check(pool.usable_classes().len())?;
+    (0..num)
+        .into_par_iter()
+        .map(|k| {
+            let si = k % scenes.len();
+            let e = &scenes[si];
+            sample_episode(
+                &e.graph,
+                &e.scene.id,
+                si as u64,
+                seed,
+                k as u64,
+                &cfg.episode,
+                pool,
+            )
+        })
+        .collect()
 }

@@ -325,7 +325,7 @@ fn batch(threads: usize, n: usize, max_steps: u32) -> Batch {
 
 fn trace(threads: usize) -> Vec<u8> {
     let mut b = batch(threads, 8, 40);
-    b.reset(None).unwrap();
+    b.reset(Some(11)).unwrap();
     let mut out = Vec::new();
     let mut x = 12345u64;
     for _ in 0..200 {
@@ -403,4 +403,17 @@ proptest! {
             prop_assert!(d[j] <= d[1] + d1[j] + 1e-9);
         }
     }
+}
+
+#[test]
+fn reset_with_seed_replays_and_without_continues() {
+    let mut b = batch(2, 3, 500);
+    b.reset(Some(9)).unwrap();
+    let first: Vec<_> = (0..3).map(|i| b.episode(i).unwrap().clone()).collect();
+    b.reset(None).unwrap();
+    let second: Vec<_> = (0..3).map(|i| b.episode(i).unwrap().clone()).collect();
+    assert_ne!(first, second);
+    b.reset(Some(9)).unwrap();
+    let again: Vec<_> = (0..3).map(|i| b.episode(i).unwrap().clone()).collect();
+    assert_eq!(first, again);
 }

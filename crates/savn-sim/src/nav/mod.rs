@@ -216,8 +216,8 @@ impl NavGraph {
         let mut cell_to_node = vec![NONE; cols * rows];
         let mut positions = Vec::new();
         let mut cells = Vec::new();
-        for i in 0..cols * rows {
-            if keep[i] {
+        for (i, &kept) in keep.iter().enumerate().take(cols * rows) {
+            if kept {
                 cell_to_node[i] = positions.len() as u32;
                 positions.push(centre(i % cols, i / cols));
                 cells.push(((i % cols) as u32, (i / cols) as u32));
@@ -232,8 +232,8 @@ impl NavGraph {
             });
         }
         let mut neighbors = Vec::with_capacity(positions.len());
-        for i in 0..cols * rows {
-            if keep[i] {
+        for (i, &kept) in keep.iter().enumerate().take(cols * rows) {
+            if kept {
                 let nb = cell_nbrs(i);
                 neighbors.push(std::array::from_fn(|h| {
                     nb[h].map_or(NONE, |j| cell_to_node[j])

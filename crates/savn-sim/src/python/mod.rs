@@ -16,6 +16,8 @@ use crate::scene::Scene;
 use crate::sensors::SceneEntry;
 use crate::SimError;
 
+mod batch;
+
 create_exception!(
     _sim,
     SavnError,
@@ -171,6 +173,31 @@ impl PyScene {
         let d = py.detach(|| self.inner.graph.geodesic_from(goal));
         Ok(numpy::PyArray1::from_vec(py, d))
     }
+    /// Node ids of one shortest path from `start` to `goal` (inclusive); None if unreachable.
+    fn shortest_path(&self, start: u32, goal: u32) -> PyResult<Option<Vec<u32>>> {
+        self.inner.graph.check_node(start, "start").py_err()?;
+        self.inner.graph.check_node(goal, "goal").py_err()?;
+        Ok(self.inner.graph.shortest_path(start, goal))
+    }
+    /// Minimum number of actions (turns cost one, Stop included) from a pose to `goal`.
+    fn optimal_actions(&self, node: u32, heading: u8, goal: u32) -> PyResult<Option<u32>> {
+        self.inner.graph.check_node(node, "node").py_err()?;
+        self.inner.graph.check_node(goal, "goal").py_err()?;
+        if heading > 3 {
+            return Err(SavnError::new_err(format!(
+                "`heading`: expected 0..=3, got {heading}"
+            )));
+        }
+        Ok(self
+            .inner
+            .graph
+            .optimal_actions(crate::nav::Pose { node, heading }, goal))
+    }
+    /// Number of graph nodes.
+    #[getter]
+    fn num_nodes(&self) -> usize {
+        self.inner.graph.num_nodes()
+    }
     /// Node nearest to (x, y).
     fn nearest_node(&self, x: f64, y: f64) -> u32 {
         self.inner.graph.nearest_node([x, y])
@@ -254,6 +281,7 @@ fn _sim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(scene_generate, m)?)?;
     m.add_function(wrap_pyfunction!(scene_load, m)?)?;
     m.add_function(wrap_pyfunction!(scene_from_json, m)?)?;
+    batch::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

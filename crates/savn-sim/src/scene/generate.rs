@@ -163,8 +163,8 @@ impl Plan {
                         (Edge::H { r: r0, c: c0 }, Edge::H { r, c }) => r0 == r && c == c0 + 1,
                         _ => false,
                     });
-            if extends {
-                runs.last_mut().map(|run| run.push(e));
+            if let (true, Some(run)) = (extends, runs.last_mut()) {
+                run.push(e);
             } else {
                 runs.push(vec![e]);
             }

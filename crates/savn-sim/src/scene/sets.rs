@@ -97,13 +97,25 @@ impl SceneSetConfig {
         self.check()?;
         self.split_ids(split)?
             .into_iter()
-            .map(|(i, id)| {
-                generate(
-                    KIND_CYCLE[i % KIND_CYCLE.len()],
-                    crate::util::splitmix(self.seed ^ (i as u64) << 20),
-                    &id,
-                )
-            })
+            .map(|(i, _)| self.build_one(i))
             .collect()
+    }
+
+    /// Generates the scene with global index `i` (train scenes first, then val, then test).
+    pub fn build_one(&self, i: usize) -> Result<Scene> {
+        let split = if i < self.train {
+            "train"
+        } else if i < self.train + self.val {
+            "val"
+        } else {
+            "test"
+        };
+        let kind = KIND_CYCLE[i % KIND_CYCLE.len()];
+        let id = format!("{}-{split}-{i:02}-{}", self.name, kind.name());
+        generate(
+            kind,
+            crate::util::splitmix(self.seed ^ ((i as u64) << 20)),
+            &id,
+        )
     }
 }
