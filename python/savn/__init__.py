@@ -30,15 +30,20 @@ __all__ = [
 ]
 
 
-def make_env(config=None, **overrides):
-    """A single `gymnasium.Env` over the Rust simulator (see `savn.envs.SavnEnv`)."""
+def make_env(config=None, episodes=None, overrides=()):
+    """A single `gymnasium.Env` over the Rust simulator (see `savn.envs.SavnEnv`).
+
+    `config`: a YAML path, a dict or a `savn.config.Config` (None: embedded defaults);
+    `episodes`: a dataset file from `savn episodes generate` (None: sample on the fly);
+    `overrides`: `key.sub=value` strings."""
     from savn.envs import make_env as _make_env
 
-    return _make_env(config, **overrides)
+    return _make_env(config, episodes=episodes, overrides=overrides)
 
 
-def make_vector_env(config=None, num_envs=4, **overrides):
-    """A `gymnasium.vector.VectorEnv` of `num_envs` environments stepped in parallel in Rust."""
+def make_vector_env(config=None, num_envs=4, episodes=None, overrides=()):
+    """A `gymnasium.vector.VectorEnv` of `num_envs` environments stepped in parallel in Rust
+    (next-step autoreset; see `savn.envs.SavnVectorEnv`)."""
     from savn.envs import make_vector_env as _make_vector_env
 
-    return _make_vector_env(config, num_envs, **overrides)
+    return _make_vector_env(config, num_envs, episodes=episodes, overrides=overrides)

@@ -372,6 +372,12 @@ fn sensor_names<'py>(py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
     PyList::new(py, crate::sensors::SENSOR_NAMES)
 }
 
+/// Validates an env configuration (JSON); raises ConfigError naming the field.
+#[pyfunction]
+fn check_env_config(config_json: &str) -> PyResult<()> {
+    EnvConfig::from_json(config_json).py_err().map(|_| ())
+}
+
 /// The default env configuration as JSON (every field, with its default).
 #[pyfunction]
 fn default_config_json() -> String {
@@ -385,5 +391,6 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(load_dataset_json, m)?)?;
     m.add_function(wrap_pyfunction!(sensor_names, m)?)?;
     m.add_function(wrap_pyfunction!(default_config_json, m)?)?;
+    m.add_function(wrap_pyfunction!(check_env_config, m)?)?;
     Ok(())
 }

@@ -1,0 +1,231 @@
+"""`savn episodes generate|show`, `savn viz scene`, `savn bench nav`."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from savn.commands import add_config_args, config_from_args
+
+
+def register(groups) -> None:
+    ep = groups["episodes"]
+    p = ep.add_parser(
+        "generate",
+        help="sample an episode dataset (gzip JSON)",
+        description="Sample multi-source episodes on the scenes of a split and write them as "
+        "gzip JSON. Every source-source and start-source distance is at least "
+        "env.episode.min_spacing (1.5 m); the target is reachable.",
+    )
+    add_config_args(p)
+    p.add_argument("--split", choices=["train", "val", "test"], default="train")
+    p.add_argument(
+        "--num", type=int, default=None, help="number of episodes (default: episodes.num)"
+    )
+    p.add_argument("--sources", type=int, default=None, help="sources per episode (2 or 3 ...)")
+    p.add_argument("--seed", type=int, default=None, help="sampling seed (default: episodes.seed)")
+    p.add_argument("--out", "-o", default=None, help="output file (.json.gz)")
+    p.set_defaults(func=cmd_generate)
+
+    p = ep.add_parser("show", help="summarise a dataset and print one episode")
+    p.add_argument("path", help="dataset file (.json.gz)")
+    p.add_argument("--index", type=int, default=0, help="episode to print")
+    p.set_defaults(func=cmd_show)
+
+    p = groups["viz"].add_parser(
+        "scene",
+        help="top-down PNG of a scene (and an episode)",
+        description="Draw walls, doors, furniture, graph nodes and one episode: start, sources "
+        "coloured by class, the target (star) and the shortest path.",
+    )
+    add_config_args(p)
+    p.add_argument("--split", choices=["train", "val", "test"], default="train")
+    p.add_argument("--scene", type=int, default=0, help="scene index within the split")
+    p.add_argument("--dataset", default=None, help="draw an episode of this dataset")
+    p.add_argument(
+        "--episode", type=int, default=None, help="episode index (default: a sampled one)"
+    )
+    p.add_argument("--out", "-o", default=None, help="PNG path")
+    p.set_defaults(func=cmd_viz_scene)
+
+    p = groups["bench"].add_parser(
+        "nav",
+        help="batch env steps/s (pose sensor only), 1 and 2 threads",
+        description="Step a batch of envs with random actions and report steps/s per thread count.",
+    )
+    add_config_args(p)
+    p.add_argument("--envs", type=int, default=16, help="envs in the batch")
+    p.add_argument("--steps", type=int, default=2000, help="batch steps per measurement")
+    p.add_argument("--threads", default="1,2", help="comma-separated thread counts")
+    p.add_argument("--out", "-o", default="runs/bench/nav.json", help="JSON results")
+    p.set_defaults(func=cmd_bench_nav)
+
+
+def _default_out(cfg, split, num, sources) -> Path:
+    if cfg.episodes.out:
+        return Path(cfg.episodes.out)
+    return Path(cfg.run_dir) / "episodes" / f"{split}-{num}x{sources}.json.gz"
+
+
+def cmd_generate(args) -> int:
+    from savn import _sim
+    from savn.envs import sound_inputs
+
+    extra = []
+    if args.sources is not None:
+        extra.append(f"env.episode.num_sources={args.sources}")
+    cfg = config_from_args(args, extra)
+    num = args.num if args.num is not None else cfg.episodes.num
+    seed = args.seed if args.seed is not None else cfg.episodes.seed
+    sources = cfg.env.get("episode", {}).get("num_sources", 2)
+    out = Path(args.out) if args.out else _default_out(cfg, args.split, num, sources)
+    bank, class_ids, keep = sound_inputs(cfg, args.split)
+    t0 = time.perf_counter()
+    counts = _sim.generate_dataset(
+        cfg.env_json(),
+        args.split,
+        num,
+        seed,
+        class_ids,
+        keep,
+        len(bank.classes),
+        bank.name,
+        cfg.sounds.split,
+        str(out),
+    )
+    dt = time.perf_counter() - t0
+    print(
+        f"wrote {num} episodes ({sources} sources, split {args.split}, sounds {bank.name}/"
+        f"{cfg.sounds.split}) to {out} in {dt:.2f} s"
+    )
+    for sid, c in sorted(counts.items()):
+        print(f"  {sid}: {c}")
+    _print_episode(json.loads(_sim.load_dataset_json(str(out)))["episodes"][0], bank.classes)
+    return 0
+
+
+def _print_episode(ep: dict, classes) -> None:
+    print(
+        f"episode {ep['episode_id']} in {ep['scene_id']}: start node {ep['start']['node']} "
+        f"heading {ep['start']['heading']}, geodesic {ep['geodesic_distance']:.1f} m, "
+        f"optimal {ep['optimal_actions']} actions"
+    )
+    for i, s in enumerate(ep["sources"]):
+        mark = "target" if i == ep["target"] else "      "
+        name = classes[s["class_id"]] if classes else s["class_id"]
+        x, y, z = s["position"]
+        print(
+            f"  {mark} {name:<16} node {s['node']:>4} at ({x:.2f}, {y:.2f}, {z:.2f}) "
+            f"clip {s['clip_id']}"
+        )
+
+
+def cmd_show(args) -> int:
+    from savn import _sim
+
+    ds = json.loads(_sim.load_dataset_json(args.path))
+    eps = ds["episodes"]
+    if not 0 <= args.index < len(eps):
+        raise ValueError(f"--index: expected 0..{len(eps) - 1}, got {args.index}")
+    geo = np.array([e["geodesic_distance"] for e in eps])
+    print(
+        f"{args.path}: {len(eps)} episodes, split {ds['split']}, {ds['num_sources']} sources, "
+        f"min spacing {ds['min_spacing']} m, sounds {ds['sound_bank']}/{ds['sound_split']}"
+    )
+    print(f"  geodesic distance: mean {geo.mean():.2f} m, min {geo.min():.2f}, max {geo.max():.2f}")
+    print(f"  scenes: {len({e['scene_id'] for e in eps})}")
+    _print_episode(eps[args.index], None)
+    return 0
+
+
+def cmd_viz_scene(args) -> int:
+    from savn import _sim
+    from savn.envs import sound_inputs
+    from savn.viz.scene import save_scene_png
+
+    cfg = config_from_args(args)
+    scenes = _sim.scene_set(cfg.env_json(), args.split)
+    if not 0 <= args.scene < len(scenes):
+        raise ValueError(f"--scene: expected 0..{len(scenes) - 1} for split {args.split}")
+    scene = scenes[args.scene]
+    bank = sound_inputs(cfg, args.split)[0]
+    episode = None
+    if args.dataset:
+        eps = json.loads(_sim.load_dataset_json(args.dataset))["episodes"]
+        if args.episode is not None:
+            episode = eps[args.episode]
+        else:
+            episode = next((e for e in eps if e["scene_id"] == scene.id), None)
+        if episode is not None and episode["scene_id"] != scene.id:
+            scene = next((s for s in scenes if s.id == episode["scene_id"]), None)
+            if scene is None:
+                raise ValueError(
+                    f"episode's scene {episode['scene_id']} is not in split {args.split}"
+                )
+    else:
+        from savn.envs import SavnVectorEnv
+
+        env = SavnVectorEnv(cfg, 1, overrides=[])
+        for k in range(200):
+            env.reset(seed=cfg.env.get("seed", 0) + k)
+            if env.scenes()[env._sim.scene_index(0)].id == scene.id:
+                episode = env.episode(0)
+                break
+    out = Path(args.out) if args.out else Path(cfg.run_dir) / "viz" / f"{scene.id}.png"
+    save_scene_png(scene, out, episode, bank.classes)
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_bench_nav(args) -> int:
+    from tqdm import tqdm
+
+    from savn.envs import SavnVectorEnv
+
+    threads = [int(t) for t in args.threads.split(",") if t.strip()]
+    rng = np.random.default_rng(0)
+    rows = []
+    for t in threads:
+        cfg = config_from_args(args, [f"env.num_threads={t}", "env.sensors=[pose]"])
+        env = SavnVectorEnv(cfg, args.envs)
+        env.reset(seed=0)
+        acts = rng.integers(0, 4, size=(args.steps, args.envs))
+        for a in acts[:50]:
+            env.step(a)
+        t0 = time.perf_counter()
+        for a in tqdm(acts, desc=f"bench nav, {t} thread(s)", leave=False):
+            env.step(a)
+        dt = time.perf_counter() - t0
+        rows.append(
+            {
+                "threads": t,
+                "envs": args.envs,
+                "batch_steps": args.steps,
+                "env_steps_per_s": args.envs * args.steps / dt,
+                "batch_steps_per_s": args.steps / dt,
+            }
+        )
+        env.close()
+    base = rows[0]["env_steps_per_s"]
+    print(f"{'threads':>7} {'envs':>5} {'env steps/s':>12} {'batch steps/s':>14} {'vs first':>9}")
+    for r in rows:
+        print(
+            f"{r['threads']:>7} {r['envs']:>5} {r['env_steps_per_s']:>12.0f} "
+            f"{r['batch_steps_per_s']:>14.0f} {r['env_steps_per_s'] / base:>8.2f}x"
+        )
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "date": time.strftime("%Y-%m-%d"),
+    }
+    out.write_text(json.dumps({"bench": "nav", "meta": meta, "results": rows}, indent=2))
+    print(f"wrote {out}")
+    return 0

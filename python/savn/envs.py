@@ -1,0 +1,188 @@
+"""Gymnasium environments over the Rust batch.
+
+`SavnVectorEnv` steps N environments in parallel in Rust (one call per step, GIL released) with
+next-step autoreset: the step after an episode ends ignores its action and returns the first
+observation of the next episode with reward 0 (declared in `metadata["autoreset_mode"]`).
+
+Observations are a dict: one array per configured sensor (`env.sensors`, e.g. `pose`, `audio`,
+`rgb`, `depth`) plus `target_class`, the class id the agent must reach. The info dict carries,
+per env, what trainers and baselines need: `target_class`, `classes_present` (multi-hot),
+`geodesic` (metres to the target), `on_target` (privileged, for perfect-stopping baselines),
+`collided`, `is_first`, and on the step an episode ends (`terminated | truncated`) its `success`,
+`spl`, `sna`, `path_length`, `num_actions`, `collisions` (zero elsewhere).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
+
+from savn import _sim
+from savn._sim import ActionError
+from savn.config import Config, load_config
+
+ACTIONS = ("stop", "move_forward", "turn_left", "turn_right")
+
+
+def sound_inputs(cfg: Config, split: str):
+    """(bank, class_ids, keep mask) of the configured sound bank for a scene split."""
+    from savn import sounds
+
+    bank = sounds.get_bank(cfg.sounds.bank if cfg.sounds.path is None else cfg.sounds.path)
+    keep = np.zeros(len(bank.class_ids), dtype=bool)
+    keep[bank.split_indices(cfg.sounds.split, split)] = True
+    return bank, np.ascontiguousarray(bank.class_ids, dtype=np.int64), keep
+
+
+def _sensor_space(name: str, shape, dtype: str, low: float, high: float) -> spaces.Box:
+    dt = np.dtype(dtype)
+    if dt == np.uint8:
+        return spaces.Box(low=0, high=255, shape=tuple(shape), dtype=np.uint8)
+    return spaces.Box(low=low, high=high, shape=tuple(shape), dtype=dt)
+
+
+class SavnVectorEnv(gym.vector.VectorEnv):
+    """`num_envs` Semantic AudioGoal environments stepped in parallel by the Rust core."""
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        config: str | dict | Config | None = None,
+        num_envs: int = 4,
+        episodes: str | None = None,
+        overrides: tuple | list = (),
+    ):
+        self.config = load_config(config, overrides)
+        split = self.config.env.get("split", "train")
+        self.bank, class_ids, keep = sound_inputs(self.config, split)
+        self.classes = list(self.bank.classes)
+        self._sim = _sim.BatchSim(
+            self.config.env_json(),
+            int(num_envs),
+            class_ids,
+            keep,
+            len(self.classes),
+            clips=np.ascontiguousarray(self.bank.clips, dtype=np.float32),
+            sample_rate=int(self.bank.sample_rate),
+            episodes=None if episodes is None else str(episodes),
+        )
+        self.num_envs = self._sim.num_envs
+        obs = {s[0]: _sensor_space(*s) for s in self._sim.specs()}
+        obs["target_class"] = spaces.Discrete(len(self.classes))
+        self.single_observation_space = spaces.Dict(obs)
+        self.single_action_space = spaces.Discrete(len(ACTIONS))
+        self.observation_space = gym.vector.utils.batch_space(
+            self.single_observation_space, self.num_envs
+        )
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self._needs_reset = True
+
+    def _obs(self, obs: dict, info: dict) -> dict:
+        obs["target_class"] = info["target_class"].astype(np.int64)
+        return obs
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = self._sim.reset(seed)
+        self._needs_reset = False
+        return self._obs(obs, info), info
+
+    def check_actions(self, actions) -> np.ndarray:
+        a = np.asarray(actions)
+        if a.dtype.kind not in "iu":
+            if a.dtype.kind == "f" and np.all(np.isfinite(a)) and np.all(a == np.round(a)):
+                a = a.astype(np.int64)
+            else:
+                raise ActionError(
+                    f"actions: expected integers in 0..3 (0 stop, 1 move_forward, 2 turn_left, "
+                    f"3 turn_right), got dtype {a.dtype}"
+                )
+        if a.shape != (self.num_envs,):
+            raise ActionError(
+                f"actions: expected shape ({self.num_envs},), one per env, got {a.shape}"
+            )
+        if a.size and (a.min() < 0 or a.max() > 3):
+            bad = int(np.flatnonzero((a < 0) | (a > 3))[0])
+            raise ActionError(f"actions: expected values in 0..3, got {a[bad]} at env {bad}")
+        return np.ascontiguousarray(a, dtype=np.int64)
+
+    def step(self, actions):
+        if self._needs_reset:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = self.check_actions(actions)
+        obs, reward, terminated, truncated, info = self._sim.step(a)
+        return self._obs(obs, info), reward, terminated, truncated, info
+
+    def episode(self, i: int) -> dict[str, Any]:
+        """The episode env `i` is playing (sources, target, start, ...)."""
+        return json.loads(self._sim.episode_json(i))
+
+    def scenes(self):
+        """The scenes of this batch (`savn.scene.Scene`, with `.graph()`)."""
+        return self._sim.scenes()
+
+    def close_extras(self, **kwargs):
+        self._sim = None
+
+
+class SavnEnv(gym.Env):
+    """One Semantic AudioGoal environment (a batch of one). `graph()` exports the current
+    scene's navigability graph (positions, edges) for analysis."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        config: str | dict | Config | None = None,
+        episodes: str | None = None,
+        overrides: tuple | list = (),
+    ):
+        self._vec = SavnVectorEnv(config, 1, episodes=episodes, overrides=overrides)
+        self.config = self._vec.config
+        self.classes = self._vec.classes
+        self.observation_space = self._vec.single_observation_space
+        self.action_space = self._vec.single_action_space
+        self._done = True
+
+    @staticmethod
+    def _first(d: dict) -> dict:
+        return {k: v[0] for k, v in d.items()}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        obs, info = self._vec.reset(seed=seed)
+        self._done = False
+        return self._first(obs), self._first(info)
+
+    def step(self, action):
+        if self._done:
+            raise gym.error.ResetNeeded("the episode has ended; call reset()")
+        a = np.asarray(action)
+        if a.shape not in ((), (1,)):
+            raise ActionError(f"action: expected a single integer in 0..3, got shape {a.shape}")
+        obs, r, term, trunc, info = self._vec.step(a.reshape(1))
+        self._done = bool(term[0] or trunc[0])
+        return self._first(obs), float(r[0]), bool(term[0]), bool(trunc[0]), self._first(info)
+
+    def episode(self) -> dict[str, Any]:
+        return self._vec.episode(0)
+
+    def scene(self):
+        return self._vec.scenes()[self._vec._sim.scene_index(0)]
+
+    def graph(self) -> dict:
+        """The current scene's graph: `positions` [n, 2] metres, `edges` [m, 2], `grid_size`."""
+        return self.scene().graph()
+
+
+def make_env(config=None, episodes=None, overrides=()) -> SavnEnv:
+    return SavnEnv(config, episodes=episodes, overrides=overrides)
+
+
+def make_vector_env(config=None, num_envs=4, episodes=None, overrides=()) -> SavnVectorEnv:
+    return SavnVectorEnv(config, num_envs, episodes=episodes, overrides=overrides)

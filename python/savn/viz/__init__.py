@@ -1,0 +1,1 @@
+"""Pictures: top-down scenes and trajectories, audio fields, views, sounds."""
