@@ -4,6 +4,7 @@ The Rust core (`savn._sim`) generates scenes, episodes, acoustics and views; thi
 configuration, gymnasium environments, learning and pictures.
 """
 
+from savn import config, scene  # noqa: E402,F401  (submodules as attributes)
 from savn._sim import (
     ActionError,
     AudioError,

@@ -14,6 +14,7 @@ per env, what trainers and baselines need: `target_class`, `classes_present` (mu
 
 from __future__ import annotations
 
+import functools
 import json
 from typing import Any
 
@@ -29,11 +30,17 @@ from savn.config import Config, load_config
 ACTIONS = ("stop", "move_forward", "turn_left", "turn_right")
 
 
-def sound_inputs(cfg: Config, split: str):
-    """(bank, class_ids, keep mask) of the configured sound bank for a scene split."""
+@functools.lru_cache(maxsize=4)
+def _bank(spec: str, path: str | None, seed: int):
     from savn import sounds
 
-    bank = sounds.get_bank(cfg.sounds.bank if cfg.sounds.path is None else cfg.sounds.path)
+    return sounds.get_bank(spec, path, seed=seed)
+
+
+def sound_inputs(cfg: Config, split: str):
+    """(bank, class_ids, keep mask) of the configured sound bank for a scene split. Banks are
+    cached per process (the synthetic bank takes a second or two to synthesise)."""
+    bank = _bank(cfg.sounds.bank, cfg.sounds.path, cfg.sounds.seed)
     keep = np.zeros(len(bank.class_ids), dtype=bool)
     keep[bank.split_indices(cfg.sounds.split, split)] = True
     return bank, np.ascontiguousarray(bank.class_ids, dtype=np.int64), keep

@@ -34,8 +34,8 @@ def plot_scene(scene, episode: dict | None = None, classes=None, ax=None, show_n
             ha="center",
             va="top",
             fontsize=7,
-            color="#777",
-            zorder=1,
+            color="#555",
+            zorder=8,
         )
     for b in data["boxes"]:
         (bx0, by0), (bx1, by1) = b["min"], b["max"]

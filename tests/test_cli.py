@@ -1,0 +1,94 @@
+"""The `savn` command: help, episodes, scene pictures, the nav benchmark, error exits."""
+
+import json
+
+from conftest import run_savn
+from savn.cli import main
+
+
+def test_help_everywhere(capsys):
+    for args in (
+        ["--help"],
+        ["episodes", "generate", "--help"],
+        ["viz", "scene", "--help"],
+        ["bench", "nav", "--help"],
+    ):
+        try:
+            main(args)
+        except SystemExit as e:
+            assert e.code == 0
+        assert "usage" in capsys.readouterr().out
+
+
+def test_generate_show_and_viz(tmp_path):
+    out = tmp_path / "ep.json.gz"
+    r = run_savn(
+        [
+            "episodes",
+            "generate",
+            "--split",
+            "val",
+            "--num",
+            "300",
+            "--sources",
+            "3",
+            "--seed",
+            "2",
+            "--out",
+            str(out),
+        ]
+    )
+    assert r.returncode == 0, r.stderr
+    assert "wrote 300 episodes" in r.stdout and out.exists()
+    r = run_savn(["episodes", "show", str(out), "--index", "5"])
+    assert r.returncode == 0, r.stderr
+    assert "300 episodes" in r.stdout and "3 sources" in r.stdout
+    png = tmp_path / "scene.png"
+    r = run_savn(["viz", "scene", "--split", "val", "--dataset", str(out), "--out", str(png)])
+    assert r.returncode == 0, r.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+def test_bench_nav_writes_json(tmp_path):
+    out = tmp_path / "nav.json"
+    assert (
+        main(
+            ["bench", "nav", "--envs", "4", "--steps", "50", "--threads", "1,2", "--out", str(out)]
+        )
+        == 0
+    )
+    res = json.loads(out.read_text())["results"]
+    assert [r["threads"] for r in res] == [1, 2]
+    assert all(r["env_steps_per_s"] > 0 for r in res)
+
+
+def test_errors_exit_1_with_message(tmp_path):
+    r = run_savn(
+        [
+            "episodes",
+            "generate",
+            "--set",
+            "env.episode.num_sourcez=3",
+            "--out",
+            str(tmp_path / "x.json.gz"),
+        ]
+    )
+    assert r.returncode == 1 and "num_sourcez" in r.stderr and "Traceback" not in r.stderr
+    r = run_savn(["episodes", "show", str(tmp_path / "none.json.gz")])
+    assert r.returncode == 1 and "none.json.gz" in r.stderr
+    r = run_savn(
+        [
+            "episodes",
+            "generate",
+            "--num",
+            "5",
+            "--sources",
+            "3",
+            "--set",
+            "env.episode.min_spacing=40",
+            "--out",
+            str(tmp_path / "y.json.gz"),
+        ]
+    )
+    assert r.returncode == 1 and "min_spacing" in r.stderr
+    assert not (tmp_path / "y.json.gz").exists()
