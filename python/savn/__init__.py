@@ -4,7 +4,9 @@ The Rust core (`savn._sim`) generates scenes, episodes, acoustics and views; thi
 configuration, gymnasium environments, learning and pictures.
 """
 
-from savn import config, scene  # noqa: E402,F401  (submodules as attributes)
+import importlib as _importlib
+
+from savn import scene  # noqa: F401  (submodule as attribute)
 from savn._sim import (
     ActionError,
     AudioError,
@@ -16,6 +18,8 @@ from savn._sim import (
     VisionError,
 )
 from savn._sim import __version__ as __version__
+
+_importlib.import_module("savn.config")  # savn.config as an attribute
 
 __all__ = [
     "ActionError",

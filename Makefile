@@ -1,0 +1,56 @@
+# savn: the two commands of the README are `make run` (set up + main job) and `make test`.
+# Everything installs into .venv; wheels are kept in a wheelhouse under ~/.cache/savn so a second
+# setup (or a CI run on the same machine) does not download torch again.
+
+VENV      ?= .venv
+PY        := $(VENV)/bin/python
+WHEELS    ?= $(HOME)/.cache/savn/wheels
+DEPS_STAMP := $(VENV)/.deps-stamp
+BUILD_STAMP := $(VENV)/.build-stamp
+RUST_SRC  := $(shell find crates -name '*.rs' -o -name Cargo.toml) Cargo.toml Cargo.lock pyproject.toml
+export VIRTUAL_ENV := $(abspath $(VENV))
+
+.PHONY: setup run test lint rust-test py-test bench clean
+
+setup: $(BUILD_STAMP)
+
+$(DEPS_STAMP): pyproject.toml scripts/deps.py
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) scripts/deps.py dev > $(VENV)/requirements.txt
+	echo "maturin>=1.9,<2" >> $(VENV)/requirements.txt
+	mkdir -p $(WHEELS)
+	$(PY) -m pip download -q -d $(WHEELS) -r $(VENV)/requirements.txt
+	$(PY) -m pip install -q --find-links $(WHEELS) -r $(VENV)/requirements.txt
+	touch $@
+
+$(BUILD_STAMP): $(DEPS_STAMP) $(RUST_SRC)
+	$(VENV)/bin/maturin develop --release -q
+	touch $@
+
+# The main job on embedded defaults (synthetic sound bank, procedural scenes; no download).
+run: setup
+	$(VENV)/bin/savn episodes generate --config configs/quickstart.yaml --split train --num 2000 --sources 3
+	$(VENV)/bin/savn episodes show runs/quickstart/episodes/train-2000x3.json.gz
+	$(VENV)/bin/savn viz scene --config configs/quickstart.yaml --dataset runs/quickstart/episodes/train-2000x3.json.gz --out runs/quickstart/viz/scene.png
+
+lint: setup
+	cargo fmt --all -- --check
+	cargo clippy --all-targets --all-features -- -D warnings
+	$(VENV)/bin/ruff check python tests scripts
+	$(VENV)/bin/ruff format --check python tests scripts
+
+rust-test:
+	cargo test --workspace
+
+py-test: setup
+	$(VENV)/bin/python -m pytest tests
+
+# All tests: lint, Rust, Python. pytest exits 5 when it collects nothing, which fails here too.
+test: lint rust-test py-test
+
+bench: setup
+	$(VENV)/bin/savn bench nav
+
+clean:
+	rm -rf $(VENV) target runs
