@@ -28,6 +28,7 @@ import math
 import os
 import shutil
 import tempfile
+import urllib.error
 import urllib.request
 import warnings
 import zipfile
@@ -383,9 +384,11 @@ def resample(x: np.ndarray, sr_in: int, sr_out: int = SAMPLE_RATE) -> np.ndarray
     Kaiser design, reimplemented in numpy so savn does not depend on scipy).
 
     Zero-phase (no delay), output length ceil(len(x) * sr_out / sr_in), float64. 44.1 kHz ->
-    16 kHz is up 160 / down 441 with an 8821-tap filter: passband flat to about 7.6 kHz,
-    stopband (>= 60 dB down) from about 8.3 kHz. This is also the resampler of the published
-    16 kHz ESC-50 copy, so banks made from either agree (see tests/test_sounds.py)."""
+    16 kHz is up 160 / down 441 with an 8821-tap filter whose gain is -0.01 dB at 6 kHz,
+    -0.25 dB at 7 kHz, -6 dB at 8 kHz (the new Nyquist), -31 dB at 9 kHz, -57 dB at 10 kHz and
+    below -54 dB beyond: what lies 8-9 kHz folds, attenuated, into 7-8 kHz only; nothing
+    aliases below 7 kHz. This is also the resampler of the published 16 kHz ESC-50 copy, so
+    banks made from either agree (tests/test_sounds.py: same windows, correlation >= 0.993)."""
     x = np.asarray(x, dtype=np.float64)
     if sr_in == sr_out:
         return x.copy()
@@ -619,7 +622,7 @@ def prepare_esc50(
         x, sr = src.read(name)
         if sr < SAMPLE_RATE:
             raise AudioError(
-                f"{shown}: sample rate {sr} Hz; expected at least {SAMPLE_RATE} Hz (the bank is 16 kHz)"
+                f"{shown}: sample rate {sr} Hz; expected at least {SAMPLE_RATE} Hz (bank rate)"
             )
         if len(x) < sr:
             raise AudioError(
@@ -721,6 +724,9 @@ def download_esc50(
                 f"{url}: SHA-256 {digest}, expected {sha256.lower()}; the download is corrupt or "
                 "the archive changed upstream (pass the new digest explicitly if you trust it)"
             )
+    except urllib.error.URLError as e:
+        part.unlink(missing_ok=True)
+        raise DatasetError(f"{url}: download failed ({e}); expected the ESC-50 zip") from e
     except BaseException:
         part.unlink(missing_ok=True)
         raise

@@ -26,7 +26,7 @@ def register(groups) -> None:
     p.add_argument(
         "--out",
         default=None,
-        help="bank folder to write (default: $SAVN_DATA/sounds/esc50, $SAVN_DATA defaults to ./data)",
+        help="bank folder to write (default: $SAVN_DATA/sounds/esc50; $SAVN_DATA: ./data)",
     )
     p.add_argument(
         "--download",
