@@ -263,10 +263,10 @@ def test_synth_bank_shape_determinism_distinct(synth):
         x /= np.linalg.norm(x, axis=1, keepdims=True)
         c = np.abs(x @ x.T)
         np.fill_diagonal(c, 0)
-        assert c.max() < 0.9
+        assert c.max() < 0.9  # measured max 0.26 (can_opening)
         s = spec[synth.class_ids == cid]
         d = np.linalg.norm(s[:, None] - s[None], axis=-1) + np.eye(len(s)) * 1e9
-        assert d.min() > 1.0
+        assert d.min() > 0.5  # measured min 1.16 (vacuum_cleaner); duplicates give 0
 
 
 def test_synth_bank_is_fast():
@@ -287,7 +287,8 @@ def _mean_power_spectra(clips, n_fft=512, hop=256, bands=64):
 def test_synth_classes_separable_by_mean_log_spectrum(synth):
     """Logistic regression on the mean log power spectrum (64 bands), trained on the unheard
     train split (32 per class) and scored on the held-out val + test instances (8 per class,
-    80 in all). Chance is 0.10; measured accuracy 1.00 for seeds 0 and 1. The threshold 0.85
+    80 in all). Chance is 0.10; measured accuracy 1.00 (seed 0), 0.9875 (seed 1), 0.9625
+    (seed 2). The threshold 0.85
     leaves room for synthesis changes while any real confusion of two classes (8 of 80) or
     a classifier at chance (P(>= 68 of 80 | p = 0.1) < 1e-50) fails it."""
     pytest.importorskip("sklearn")

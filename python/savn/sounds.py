@@ -746,8 +746,11 @@ def _sha256(path: Path) -> str:
 # The embedded synthetic bank
 # --------------------------------------------------------------------------------------------
 
-SYNTH_RMS = 0.05
-"""RMS of every synthetic clip (all clips have the same energy, as in the prepared ESC-50)."""
+SYNTH_RMS = 0.15
+"""RMS of every synthetic clip: all clips have the same energy, as in the prepared ESC-50 bank,
+and about the same level (the 400-clip ESC-50 bank comes out at RMS 0.149), so switching banks
+does not shift the log1p spectrograms. Clips are float32 and not clipped: impulsive classes peak
+above 1 (in both banks)."""
 
 _N = CLIP_SAMPLES
 _T = np.arange(_N) / SAMPLE_RATE
