@@ -144,6 +144,19 @@ def test_select_window_picks_the_loud_second_and_meets_the_average():
     assert sounds.select_window(np.ones(3 * 16000))[0] == 0
 
 
+def test_window_rule_unreachable_for_odd_lengths_warns(tmp_path):
+    """1.5 s with sound only in the first and last 0.25 s: every 1 s window holds half the
+    energy (mean square 0.5 E) while the clip average is E / 1.5; the rule cannot be met, the
+    best window is kept and the file is named in a warning."""
+    src = _fake_esc50(tmp_path / "src", n_per_class=1, classes=["clock_tick"], sr=16000)
+    x = np.zeros(24000)
+    x[:4000] = x[-4000:] = 0.1
+    sf.write(src / "audio" / "1-1000-A-0.wav", x, 16000)
+    with pytest.warns(UserWarning, match="1-1000-A-0.wav: no 1 s window reaches"):
+        bank = sounds.prepare_esc50(src, None, classes=["clock_tick"], progress=False)
+    assert bank.meta[0]["energy_ratio"] == pytest.approx(0.75)
+
+
 # ---------------------------------------------------------------------------------------------
 # prepared ESC-50 banks
 # ---------------------------------------------------------------------------------------------
@@ -348,7 +361,7 @@ def test_bad_inputs_name_the_file(tmp_path):
     with pytest.raises(savn.DatasetError, match="meta"):
         sounds.prepare_esc50(tmp_path / "empty", tmp_path / "o", progress=False)
 
-    src = _fake_esc50(tmp_path / "src")
+    src = _fake_esc50(tmp_path / "src", sr=16000, seconds=2.0)
     with pytest.raises(savn.DatasetError, match="fridge_humming"):
         sounds.prepare_esc50(src, None, classes=["clock_tick", "fridge_humming"], progress=False)
 
@@ -381,7 +394,7 @@ def test_bad_inputs_name_the_file(tmp_path):
 
 
 def test_failed_preparation_keeps_the_old_bank(tmp_path):
-    src = _fake_esc50(tmp_path / "src")
+    src = _fake_esc50(tmp_path / "src", sr=22050, seconds=2.0)
     out = tmp_path / "bank"
     first = sounds.prepare_esc50(src, out, progress=False)
     before = sorted(p.name for p in tmp_path.iterdir())
@@ -516,7 +529,9 @@ def test_cli_synth_show_viz(run_cli, tmp_path, capsys):
     assert run_cli(["data", "show", str(out)]) == 0
     assert "100 clips" in capsys.readouterr().out
     png = tmp_path / "s.png"
-    assert run_cli(["viz", "sounds", "--bank", str(out), "--out", str(png)]) == 0
+    assert (
+        run_cli(["viz", "sounds", "--bank", str(out), "--out", str(png), "--per-class", "2"]) == 0
+    )
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20000
     assert run_cli(["data", "show", str(tmp_path / "none")]) == 1
     assert "none" in capsys.readouterr().err
