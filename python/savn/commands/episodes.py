@@ -139,7 +139,9 @@ def cmd_show(args) -> int:
     )
     print(f"  geodesic distance: mean {geo.mean():.2f} m, min {geo.min():.2f}, max {geo.max():.2f}")
     print(f"  scenes: {len({e['scene_id'] for e in eps})}")
-    _print_episode(eps[args.index], None)
+    from savn.sounds import CLASSES
+
+    _print_episode(eps[args.index], CLASSES)
     return 0
 
 
