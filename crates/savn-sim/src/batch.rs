@@ -398,35 +398,26 @@ impl Batch {
 
 /// Checks a dataset episode against its scene's graph and the bank.
 pub fn check_episode(ep: &Episode, graph: &NavGraph, bank: &ClipBank) -> Result<()> {
-    graph.check_node(ep.start.node, "episode.start.node")?;
-    for s in &ep.sources {
-        graph.check_node(s.node, "episode.sources.node")?;
-        if bank.num_clips() > 0 {
-            let ok = (s.clip_id as usize) < bank.num_clips()
-                && bank.class_of_clip[s.clip_id as usize] == s.class_id;
-            if !ok {
-                return Err(SimError::argument(
-                    "episode.sources.clip_id",
-                    format!(
-                        "episode {}: clip {} is not a clip of class {} in the sound bank ({} clips); was the dataset made with another bank?",
-                        ep.episode_id,
-                        s.clip_id,
-                        s.class_id,
-                        bank.num_clips()
-                    ),
-                ));
-            }
-        }
+    ep.validate(graph)?;
+    if bank.num_clips() == 0 {
+        return Ok(());
     }
-    if ep.target as usize >= ep.sources.len() {
-        return Err(SimError::argument(
-            "episode.target",
-            format!(
-                "expected an index < {}, got {}",
-                ep.sources.len(),
-                ep.target
-            ),
-        ));
+    for s in &ep.sources {
+        let ok = (s.clip_id as usize) < bank.num_clips()
+            && bank.class_of_clip[s.clip_id as usize] == s.class_id;
+        if !ok {
+            return Err(SimError::argument(
+                "episode.sources.clip_id",
+                format!(
+                    "episode {}: clip {} is not a clip of class {} in the sound bank ({} clips); \
+                     was the dataset made with another bank?",
+                    ep.episode_id,
+                    s.clip_id,
+                    s.class_id,
+                    bank.num_clips()
+                ),
+            ));
+        }
     }
     Ok(())
 }

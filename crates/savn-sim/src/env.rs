@@ -84,26 +84,7 @@ impl EnvState {
 
     fn begin(&mut self, scene_index: usize, graph: &NavGraph) -> Result<()> {
         let ep = &self.episode;
-        graph.check_node(ep.start.node, "episode.start.node")?;
-        if ep.start.heading > 3 {
-            return Err(SimError::argument(
-                "episode.start.heading",
-                format!("expected 0..=3, got {}", ep.start.heading),
-            ));
-        }
-        if ep.target as usize >= ep.sources.len() {
-            return Err(SimError::argument(
-                "episode.target",
-                format!(
-                    "expected an index < {} sources, got {}",
-                    ep.sources.len(),
-                    ep.target
-                ),
-            ));
-        }
-        for s in &ep.sources {
-            graph.check_node(s.node, "episode.sources.node")?;
-        }
+        ep.validate(graph)?;
         let goal = ep.target_source().node;
         self.geodesic.clear();
         self.geodesic.extend(graph.geodesic_from(goal));

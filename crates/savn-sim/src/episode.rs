@@ -44,6 +44,31 @@ impl Episode {
     pub fn target_source(&self) -> &Source {
         &self.sources[self.target as usize]
     }
+
+    /// Checks the episode's nodes, heading and target index against `graph`.
+    pub fn validate(&self, graph: &NavGraph) -> Result<()> {
+        graph.check_node(self.start.node, "episode.start.node")?;
+        if self.start.heading > 3 {
+            return Err(SimError::argument(
+                "episode.start.heading",
+                format!("expected 0..=3, got {}", self.start.heading),
+            ));
+        }
+        for s in &self.sources {
+            graph.check_node(s.node, "episode.sources.node")?;
+        }
+        if self.target as usize >= self.sources.len() {
+            return Err(SimError::argument(
+                "episode.target",
+                format!(
+                    "expected an index < {} sources, got {}",
+                    self.sources.len(),
+                    self.target
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// Episode sampling parameters.
