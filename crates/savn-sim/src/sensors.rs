@@ -201,12 +201,13 @@ impl Sensor for PoseSensor {
 }
 
 /// Names of all registered sensors.
-pub const SENSOR_NAMES: &[&str] = &["pose"];
+pub const SENSOR_NAMES: &[&str] = &["pose", "rgb", "depth", "semantic"];
 
 /// Builds the sensor called `name`.
-pub fn build_sensor(name: &str, _cfg: &EnvConfig, _res: &Resources) -> Result<Box<dyn Sensor>> {
+pub fn build_sensor(name: &str, cfg: &EnvConfig, res: &Resources) -> Result<Box<dyn Sensor>> {
     match name {
         "pose" => Ok(Box::new(PoseSensor::new())),
+        "rgb" | "depth" | "semantic" => crate::vision::sensor::build(name, &cfg.vision, res),
         other => Err(SimError::config(
             "sensors",
             format!(
