@@ -86,6 +86,8 @@ pub struct RenderScratch {
     next: Vec<(usize, usize)>,
     tops: Vec<(f64, f64, u32)>,
     rooms: Vec<(f64, f64, u16)>,
+    /// Per row: planar depth of the floor (below the horizon) or ceiling, and its brightness.
+    plane: Vec<(f64, f32)>,
 }
 
 /// Per-resolution tables of a camera; render any [`VisionScene`] with [`Renderer::render`].
@@ -295,6 +297,18 @@ impl Renderer {
 
         // 3. Per column: front to back into the empty rows; then floor and ceiling.
         let zc = cam.z;
+        scratch.plane.clear();
+        scratch.plane.extend(self.row_s.iter().map(|&s| {
+            if s < 0.0 {
+                let t = -zc / s;
+                (t, 0.92 * fog(t))
+            } else if s > 0.0 {
+                let t = (scene.ceiling_height - zc) / s;
+                (t, 0.97 * fog(t))
+            } else {
+                (f64::INFINITY, 0.0)
+            }
+        }));
         for (i, &a) in self.col_a.iter().enumerate() {
             let d = [fwd[0] + a * right[0], fwd[1] + a * right[1]];
             let mut col = std::mem::take(&mut scratch.cols[i]);
@@ -325,7 +339,9 @@ impl Renderer {
                             let (ta, tb, b) = scratch.tops[k];
                             if ta < t {
                                 let rows = self.top_rows(scene, b, ta, tb.min(t), zc);
-                                fill(&mut scratch.open, &mut scratch.next, rows, |j| px.top(b, j));
+                                fill(&mut scratch.open, &mut scratch.next, rows, |j0, j1| {
+                                    px.top(b, j0, j1)
+                                });
                                 if tb > t {
                                     scratch.tops[k].0 = t;
                                 } else {
@@ -337,15 +353,17 @@ impl Renderer {
                         }
                         let p = &scene.panels[panel as usize];
                         let rows = self.span_rows(p.z0 - zc, p.z1 - zc, t);
-                        fill(&mut scratch.open, &mut scratch.next, rows, |j| {
-                            px.panel(panel, t, s, j)
+                        fill(&mut scratch.open, &mut scratch.next, rows, |j0, j1| {
+                            px.panel(panel, t, s, j0, j1)
                         });
                     }
                 }
             }
             for &(ta, tb, b) in &scratch.tops {
                 let rows = self.top_rows(scene, b, ta, tb, zc);
-                fill(&mut scratch.open, &mut scratch.next, rows, |j| px.top(b, j));
+                fill(&mut scratch.open, &mut scratch.next, rows, |j0, j1| {
+                    px.top(b, j0, j1)
+                });
             }
             if !scratch.open.is_empty() {
                 // Rooms along this column's ray, for floor colours (first room wins, as
@@ -358,7 +376,7 @@ impl Renderer {
                 }
                 for &(j0, j1) in &scratch.open {
                     for j in j0..j1 {
-                        px.floor_or_ceiling(j, &scratch.rooms);
+                        px.floor_or_ceiling(j, &scratch.rooms, &scratch.plane);
                     }
                 }
             }
@@ -443,7 +461,7 @@ fn fill(
     open: &mut Vec<(usize, usize)>,
     next: &mut Vec<(usize, usize)>,
     rows: (usize, usize),
-    mut shade: impl FnMut(usize),
+    mut shade: impl FnMut(usize, usize),
 ) {
     let (r0, r1) = rows;
     if r0 >= r1 {
@@ -458,9 +476,7 @@ fn fill(
             continue;
         }
         changed = true;
-        for j in lo..hi {
-            shade(j);
-        }
+        shade(lo, hi);
         if a < lo {
             next.push((a, lo));
         }
@@ -496,44 +512,56 @@ impl Pixels<'_, '_, '_> {
     fn put(&mut self, j: usize, surf: &Surface, k: f32, t: f64, class: u8) {
         let idx = j * self.w + self.col;
         let px = &mut self.out.rgb[3 * idx..3 * idx + 3];
-        for (o, c) in px.iter_mut().zip(surf.color) {
-            *o = (c * k).clamp(0.0, 255.0) as u8;
-        }
+        // Float-to-int casts saturate: no clamp needed.
+        px[0] = (surf.color[0] * k) as u8;
+        px[1] = (surf.color[1] * k) as u8;
+        px[2] = (surf.color[2] * k) as u8;
         self.out.depth[idx] = t as f32;
         self.out.semantic[idx] = class;
         self.out.material[idx] = surf.material;
     }
 
+    /// Rows [j0, j1) of a panel at planar depth t; `s` metres along it.
     #[inline]
-    fn panel(&mut self, panel: u32, t: f64, s: f32, j: usize) {
-        let p = &self.scene.panels[panel as usize];
-        let z = self.zc + self.r.row_s[j] * t;
-        let surf = &self.scene.surfaces[p.surface as usize];
-        let mut k = surf.pattern.shade(s, z as f32) * p.light * fog(t);
-        let band = match p.band {
-            Band::Skirting => z < 0.08,
-            Band::Frame => z < p.z0 + 0.06,
-            Band::Contact => z < 0.03,
+    fn panel(&mut self, panel: u32, t: f64, s: f32, j0: usize, j1: usize) {
+        let scene = self.scene;
+        let p = &scene.panels[panel as usize];
+        let surf = &scene.surfaces[p.surface as usize];
+        let k0 = p.light * fog(t);
+        let band_top = match p.band {
+            Band::Skirting => 0.08,
+            Band::Frame => p.z0 + 0.06,
+            Band::Contact => 0.03,
         };
-        if band {
-            k *= 0.55;
+        for j in j0..j1 {
+            let z = self.zc + self.r.row_s[j] * t;
+            let mut k = surf.pattern.shade(s, z as f32) * k0;
+            if z < band_top {
+                k *= 0.55;
+            }
+            self.put(j, surf, k, t, p.class);
         }
-        self.put(j, surf, k, t, p.class);
+    }
+
+    /// Rows [j0, j1) of the top of box `b`.
+    #[inline]
+    fn top(&mut self, b: u32, j0: usize, j1: usize) {
+        let scene = self.scene;
+        let bx = &scene.boxes[b as usize];
+        let surf = &scene.surfaces[bx.surface as usize];
+        let dz = bx.height - self.zc;
+        for j in j0..j1 {
+            let t = dz / self.r.row_s[j];
+            let (x, y) = (self.cam[0] + t * self.d[0], self.cam[1] + t * self.d[1]);
+            let k = surf.pattern.shade(x as f32, y as f32) * 1.08 * fog(t);
+            self.put(j, surf, k, t, bx.class);
+        }
     }
 
     #[inline]
-    fn top(&mut self, b: u32, j: usize) {
-        let bx = &self.scene.boxes[b as usize];
-        let t = (bx.height - self.zc) / self.r.row_s[j];
-        let (x, y) = (self.cam[0] + t * self.d[0], self.cam[1] + t * self.d[1]);
-        let surf = &self.scene.surfaces[bx.surface as usize];
-        let k = surf.pattern.shade(x as f32, y as f32) * 1.08 * fog(t);
-        self.put(j, surf, k, t, bx.class);
-    }
-
-    #[inline]
-    fn floor_or_ceiling(&mut self, j: usize, rooms: &[(f64, f64, u16)]) {
+    fn floor_or_ceiling(&mut self, j: usize, rooms: &[(f64, f64, u16)], plane: &[(f64, f32)]) {
         let s = self.r.row_s[j];
+        let (t, k0) = plane[j];
         if s == 0.0 {
             let idx = j * self.w + self.col;
             self.out.rgb[3 * idx..3 * idx + 3].fill(0);
@@ -542,20 +570,18 @@ impl Pixels<'_, '_, '_> {
             self.out.material[idx] = 255;
             return;
         }
-        let (t, surface, k0, class) = if s < 0.0 {
-            let t = -self.zc / s;
+        let (surface, class) = if s < 0.0 {
             let surface = rooms
                 .iter()
                 .find(|r| t >= r.0 && t <= r.1)
                 .map_or(self.scene.void_floor_surface, |r| r.2);
-            (t, surface, 0.92, CLASS_FLOOR)
+            (surface, CLASS_FLOOR)
         } else {
-            let t = (self.scene.ceiling_height - self.zc) / s;
-            (t, self.scene.ceiling_surface, 0.97, CLASS_CEILING)
+            (self.scene.ceiling_surface, CLASS_CEILING)
         };
         let (x, y) = (self.cam[0] + t * self.d[0], self.cam[1] + t * self.d[1]);
         let surf = &self.scene.surfaces[surface as usize];
-        let k = surf.pattern.shade(x as f32, y as f32) * k0 * fog(t);
+        let k = surf.pattern.shade(x as f32, y as f32) * k0;
         self.put(j, surf, k, t, class);
     }
 }
