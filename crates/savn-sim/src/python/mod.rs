@@ -16,6 +16,8 @@ use crate::scene::Scene;
 use crate::sensors::SceneEntry;
 use crate::SimError;
 
+mod vision;
+
 create_exception!(_sim, SavnError, PyValueError, "Base class of savn's input errors.");
 create_exception!(_sim, SceneError, SavnError, "A scene file or value is malformed.");
 create_exception!(_sim, InfeasibleError, SavnError, "A scene cannot host what was asked.");
@@ -229,6 +231,7 @@ fn _sim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(scene_generate, m)?)?;
     m.add_function(wrap_pyfunction!(scene_load, m)?)?;
     m.add_function(wrap_pyfunction!(scene_from_json, m)?)?;
+    vision::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -1,0 +1,129 @@
+"""Egocentric RGB-D views of a scene, rendered by the Rust core.
+
+`render(scene, (x, y, z), heading)` gives one frame; `Renderer` renders many poses in parallel;
+`frames_along_path` renders the frames of a shortest path (for `savn viz view` and episode
+videos). Headings are radians, 0 facing +y (north), counter-clockwise positive; depth is the
+planar distance along the view axis in metres.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from savn import _sim
+
+Renderer = _sim.Renderer
+
+#: Names of the semantic classes (index = pixel value of the `semantic` image).
+SEMANTIC_CLASSES: tuple[str, ...] = tuple(_sim.vision_semantic_classes())
+
+
+def render(
+    scene,
+    position_xyz,
+    heading_rad: float,
+    width: int = 64,
+    height: int = 64,
+    hfov_deg: float = 90.0,
+    max_depth: float | None = None,
+) -> dict[str, np.ndarray]:
+    """One frame from camera position (x, y, z) metres looking along `heading_rad`.
+
+    Returns `rgb` uint8 [H, W, 3], `depth` float32 [H, W] (planar metres, unnormalised; clipped
+    to `max_depth` if given), `semantic` uint8 [H, W] (ids of `SEMANTIC_CLASSES`) and `material`
+    uint8 [H, W] (index in the scene's material table, 255 where none).
+    """
+    x, y, z = (float(v) for v in position_xyz)
+    cam = Renderer(scene, width, height, hfov_deg, z)
+    out = cam.render(x, y, float(heading_rad))
+    if max_depth is not None:
+        np.minimum(out["depth"], np.float32(max_depth), out=out["depth"])
+    return out
+
+
+def heading_towards(dx: float, dy: float) -> float:
+    """The heading (radians) that faces the plan direction (dx, dy)."""
+    return float(np.arctan2(-dx, dy))
+
+
+def shortest_path(scene, start: int, goal: int) -> list[int]:
+    """Nodes of a shortest path from `start` to `goal` over the navigability graph (BFS; every
+    edge is one grid step). Raises `ValueError` if the goal is unreachable."""
+    g = scene.graph()
+    n = len(g["positions"])
+    for name, v in (("start", start), ("goal", goal)):
+        if not 0 <= v < n:
+            raise ValueError(f"`{name}`: expected a node id in [0, {n}), got {v}")
+    adj: list[list[int]] = [[] for _ in range(n)]
+    for a, b in g["edges"]:
+        adj[int(a)].append(int(b))
+        adj[int(b)].append(int(a))
+    prev = [-1] * n
+    prev[start] = start
+    queue = deque([start])
+    while queue:
+        u = queue.popleft()
+        if u == goal:
+            break
+        for v in sorted(adj[u]):
+            if prev[v] < 0:
+                prev[v] = u
+                queue.append(v)
+    if prev[goal] < 0:
+        raise ValueError(f"`goal`: node {goal} is not reachable from node {start}")
+    path = [goal]
+    while path[-1] != start:
+        path.append(prev[path[-1]])
+    return path[::-1]
+
+
+def path_poses(scene, path: list[int]) -> np.ndarray:
+    """[N, 3] (x, y, heading) along `path`: at each node, facing the next one (the last node
+    keeps the previous heading)."""
+    pos = scene.graph()["positions"][np.asarray(path, dtype=np.int64)]
+    poses = np.zeros((len(path), 3))
+    poses[:, :2] = pos
+    heading = 0.0
+    for k in range(len(path)):
+        if k + 1 < len(path):
+            d = pos[k + 1] - pos[k]
+            heading = heading_towards(d[0], d[1])
+        poses[k, 2] = heading
+    return poses
+
+
+def frames_along_path(
+    scene,
+    start: int,
+    goal: int,
+    width: int = 128,
+    height: int = 128,
+    hfov_deg: float = 90.0,
+    camera_height: float = 1.5,
+) -> dict[str, np.ndarray]:
+    """The frames seen walking a shortest path from `start` to `goal`: `rgb` [N, H, W, 3],
+    `depth` [N, H, W], `semantic` [N, H, W], `poses` [N, 3] (x, y, heading), `nodes` [N]."""
+    path = shortest_path(scene, start, goal)
+    poses = path_poses(scene, path)
+    cam = Renderer(scene, width, height, hfov_deg, camera_height)
+    out = cam.render_many(
+        np.ascontiguousarray(poses[:, 0]),
+        np.ascontiguousarray(poses[:, 1]),
+        np.ascontiguousarray(poses[:, 2]),
+    )
+    out["poses"] = poses
+    out["nodes"] = np.asarray(path, dtype=np.int64)
+    return out
+
+
+__all__ = [
+    "Renderer",
+    "SEMANTIC_CLASSES",
+    "frames_along_path",
+    "heading_towards",
+    "path_poses",
+    "render",
+    "shortest_path",
+]
