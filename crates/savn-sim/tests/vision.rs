@@ -595,3 +595,106 @@ fn sensors_agree_with_the_renderer() {
             .is_err());
     }
 }
+
+#[test]
+fn sensors_in_parallel_envs_match_on_any_thread_count() {
+    use rayon::prelude::*;
+    let mut entries = Vec::new();
+    for seed in [5, 6] {
+        let scene = generate(LayoutKind::Apartment, seed, "t").unwrap();
+        let graph = NavGraph::build(&scene, &Default::default()).unwrap();
+        entries.push(Arc::new(SceneEntry { scene, graph }));
+    }
+    let res = Resources {
+        scenes: entries,
+        bank: Arc::new(ClipBank::default()),
+    };
+    let mut env = EnvConfig::default();
+    env.vision.width = 24;
+    env.vision.height = 20;
+    let names = ["rgb", "depth", "semantic"];
+    let sensors: Vec<_> = names
+        .iter()
+        .map(|n| build_sensor(n, &env, &res).unwrap())
+        .collect();
+    let episode = Episode {
+        episode_id: 0,
+        scene_id: String::new(),
+        start: Pose {
+            node: 0,
+            heading: 0,
+        },
+        sources: vec![],
+        target: 0,
+        geodesic_distance: 0.0,
+        optimal_actions: 0,
+    };
+    // 64 envs over both scenes, neighbours on one node with different headings (as an agent
+    // turning in place: a stale frame would show); each observes its sensors in its own order.
+    let envs: Vec<(usize, Pose)> = (0..64u32)
+        .map(|k| {
+            let si = ((k / 8) % 2) as usize;
+            let n = res.scenes[si].graph.num_nodes() as u32;
+            (
+                si,
+                Pose {
+                    node: ((k / 4) * 31) % n,
+                    heading: (k % 4) as u8,
+                },
+            )
+        })
+        .collect();
+    type Obs = (Vec<u8>, Vec<f32>, Vec<u8>);
+    let run = |threads: usize| -> Vec<Obs> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            envs.par_iter()
+                .enumerate()
+                .map(|(k, &(si, pose))| {
+                    let ctx = SensorContext {
+                        scene_index: si,
+                        scene: &res.scenes[si],
+                        episode: &episode,
+                        pose,
+                        step: 0,
+                    };
+                    let mut o: Obs = (vec![0; 24 * 20 * 3], vec![0.0; 24 * 20], vec![0; 24 * 20]);
+                    for r in 0..3 {
+                        let which = (r + k) % 3;
+                        let s = &sensors[which];
+                        let mut scratch = s.new_scratch();
+                        let out = match which {
+                            0 => SensorOut::U8(&mut o.0),
+                            1 => SensorOut::F32(&mut o.1),
+                            _ => SensorOut::U8(&mut o.2),
+                        };
+                        s.observe(&ctx, &mut *scratch, out).unwrap();
+                    }
+                    o
+                })
+                .collect()
+        })
+    };
+    let a = run(1);
+    let b = run(4);
+    assert!(a == b, "observations differ between 1 and 4 threads");
+    // And they equal a direct render of each env's pose in its own scene.
+    let r = Renderer::new(&env.vision).unwrap();
+    for (k, &(si, pose)) in envs.iter().enumerate() {
+        let entry = &res.scenes[si];
+        let vs = VisionScene::new(&entry.scene);
+        let mut f = Frame::new(24, 20);
+        let cam = Camera {
+            position: entry.graph.position(pose.node),
+            z: 1.5,
+            heading: savn_sim::nav::heading_angle(pose.heading),
+        };
+        r.render(&vs, &cam, &mut RenderScratch::default(), &mut f.view_mut())
+            .unwrap();
+        assert_eq!(a[k].0, f.rgb, "env {k}");
+        assert_eq!(a[k].2, f.semantic, "env {k}");
+    }
+}
