@@ -184,6 +184,27 @@ def test_frames_are_deterministic_across_calls_and_threads():
     assert not np.array_equal(one["rgb"][4], one["rgb"][5])
 
 
+def test_render_many_into_preallocated_buffers():
+    sc = scenes.generate("apartment", 3)
+    pos = sc.graph()["positions"][:10]
+    xs, ys = pos[:, 0].copy(), pos[:, 1].copy()
+    hs = np.linspace(0, 6, 10)
+    cam = vision.Renderer(sc, 16, 12, 90.0, 1.5)
+    want = cam.render_many(xs, ys, hs)
+    out = {k: np.zeros_like(v) for k, v in want.items()}
+    got = cam.render_many(xs, ys, hs, num_threads=2, out=out)
+    assert got is out
+    for k in want:
+        assert np.array_equal(out[k], want[k]), k
+    bad = {**out, "depth": np.zeros((10, 12, 15), np.float32)}
+    with pytest.raises(VisionError, match="depth"):
+        cam.render_many(xs, ys, hs, out=bad)
+    with pytest.raises(VisionError, match="rgb"):
+        cam.render_many(xs, ys, hs, out={**out, "rgb": out["rgb"].astype(np.float32)})
+    with pytest.raises(VisionError, match="one length"):
+        cam.render_many(xs, ys[:5], hs)
+
+
 def test_surfaces_are_distinguishable_in_rgb():
     sc = scenes.generate("apartment", 1)
     pos = sc.graph()["positions"]

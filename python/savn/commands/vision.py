@@ -193,10 +193,12 @@ def cmd_bench(args) -> int:
         ref_fps = k / (time.perf_counter() - t0)
         got = cam.render_many(xs[:k], ys[:k], hs[:k], num_threads=1)["depth"]
         agree = float(np.mean(np.abs(got - np.stack(ref)) <= 1e-3 * np.maximum(1, got)))
+        # Output buffers allocated once and reused, as the batch env does.
+        buf = cam.render_many(xs, ys, hs, num_threads=1)
         for threads in args.threads:
 
-            def run(cam=cam, threads=threads) -> int:
-                cam.render_many(xs, ys, hs, num_threads=threads)
+            def run(cam=cam, threads=threads, buf=buf) -> int:
+                cam.render_many(xs, ys, hs, num_threads=threads, out=buf)
                 return len(xs)
 
             frames, dt = _time(run, args.seconds)

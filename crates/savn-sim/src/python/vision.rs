@@ -3,12 +3,12 @@
 
 use std::sync::Arc;
 
-use numpy::{IntoPyArray, PyArrayMethods, PyReadonlyArray1};
+use numpy::{IntoPyArray, PyArrayMethods, PyReadonlyArray1, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use rayon::prelude::*;
 
-use super::{IntoPy, PyScene};
+use super::{to_py, IntoPy, PyScene};
 use crate::sensors::SceneEntry;
 use crate::vision::{
     Camera, FrameMut, RenderScratch, Renderer, VisionConfig, VisionScene, SEMANTIC_CLASSES,
@@ -34,8 +34,7 @@ struct Batch {
 
 impl PyRenderer {
     fn render_batch(&self, cams: &[Camera], num_threads: usize) -> crate::Result<Batch> {
-        let cfg = self.renderer.config();
-        let px = cfg.width * cfg.height;
+        let px = self.renderer.config().width * self.renderer.config().height;
         let n = cams.len();
         let mut b = Batch {
             rgb: vec![0; n * px * 3],
@@ -43,23 +42,49 @@ impl PyRenderer {
             semantic: vec![0; n * px],
             material: vec![0; n * px],
         };
-        let work = |b: &mut Batch| -> crate::Result<()> {
-            b.rgb
+        let mut out = FrameMut {
+            rgb: &mut b.rgb,
+            depth: &mut b.depth,
+            semantic: &mut b.semantic,
+            material: &mut b.material,
+        };
+        self.render_into(cams, num_threads, &mut out)?;
+        Ok(b)
+    }
+
+    /// Renders frame k of `cams` into the k-th frame-sized chunk of each buffer of `out`.
+    fn render_into(
+        &self,
+        cams: &[Camera],
+        num_threads: usize,
+        out: &mut FrameMut<'_>,
+    ) -> crate::Result<()> {
+        let px = self.renderer.config().width * self.renderer.config().height;
+        let n = cams.len();
+        if out.rgb.len() != 3 * px * n
+            || out.depth.len() != px * n
+            || out.semantic.len() != px * n
+            || out.material.len() != px * n
+        {
+            return Err(SimError::Internal("render_into: buffer sizes".into()));
+        }
+        let work = || -> crate::Result<()> {
+            out.rgb
                 .par_chunks_mut(3 * px)
-                .zip(b.depth.par_chunks_mut(px))
-                .zip(b.semantic.par_chunks_mut(px))
-                .zip(b.material.par_chunks_mut(px))
+                .zip(out.depth.par_chunks_mut(px))
+                .zip(out.semantic.par_chunks_mut(px))
+                .zip(out.material.par_chunks_mut(px))
                 .zip(cams.par_iter())
                 .try_for_each_init(
                     RenderScratch::default,
                     |scratch, ((((rgb, d), s), m), cam)| {
-                        let mut out = FrameMut {
+                        let mut frame = FrameMut {
                             rgb,
                             depth: d,
                             semantic: s,
                             material: m,
                         };
-                        self.renderer.render(&self.scene, cam, scratch, &mut out)
+                        self.renderer.render(&self.scene, cam, scratch, &mut frame)
                     },
                 )
         };
@@ -69,8 +94,7 @@ impl PyRenderer {
             .num_threads(threads)
             .build()
             .map_err(|e| SimError::Internal(e.to_string()))?;
-        pool.install(|| work(&mut b))?;
-        Ok(b)
+        pool.install(work)
     }
 
     fn to_dict<'py>(
@@ -166,7 +190,10 @@ impl PyRenderer {
 
     /// N frames from float64 arrays `x`, `y`, `heading` (length N) at the renderer's camera
     /// height, rendered in parallel on `num_threads` threads (0 = one per core): [N, ...] arrays.
-    #[pyo3(signature = (x, y, heading, num_threads=0))]
+    /// With `out` (a dict of C-contiguous arrays `rgb` uint8 [N, H, W, 3], `depth` float32
+    /// [N, H, W], `semantic` and `material` uint8 [N, H, W], e.g. from an earlier call), frames
+    /// are written into those arrays and `out` is returned.
+    #[pyo3(signature = (x, y, heading, num_threads=0, out=None))]
     fn render_many<'py>(
         &self,
         py: Python<'py>,
@@ -174,6 +201,7 @@ impl PyRenderer {
         y: PyReadonlyArray1<'py, f64>,
         heading: PyReadonlyArray1<'py, f64>,
         num_threads: usize,
+        out: Option<Bound<'py, PyDict>>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let (x, y, h) = (x.as_slice()?, y.as_slice()?, heading.as_slice()?);
         if x.len() != y.len() || x.len() != h.len() {
@@ -197,10 +225,26 @@ impl PyRenderer {
             })
             .collect();
         let n = cams.len();
-        let b = py
-            .detach(|| self.render_batch(&cams, num_threads))
+        let Some(out) = out else {
+            let b = py
+                .detach(|| self.render_batch(&cams, num_threads))
+                .py_err()?;
+            return self.to_dict(py, b, Some(n));
+        };
+        let (h, w) = (self.renderer.config().height, self.renderer.config().width);
+        let mut rgb = out_array::<u8>(&out, "rgb", &[n, h, w, 3])?;
+        let mut depth = out_array::<f32>(&out, "depth", &[n, h, w])?;
+        let mut semantic = out_array::<u8>(&out, "semantic", &[n, h, w])?;
+        let mut material = out_array::<u8>(&out, "material", &[n, h, w])?;
+        let mut frame = FrameMut {
+            rgb: rgb.as_slice_mut()?,
+            depth: depth.as_slice_mut()?,
+            semantic: semantic.as_slice_mut()?,
+            material: material.as_slice_mut()?,
+        };
+        py.detach(|| self.render_into(&cams, num_threads, &mut frame))
             .py_err()?;
-        self.to_dict(py, b, Some(n))
+        Ok(out)
     }
 
     fn __repr__(&self) -> String {
@@ -210,6 +254,38 @@ impl PyRenderer {
             self.entry.scene.id, c.width, c.height, c.hfov_deg, c.camera_height
         )
     }
+}
+
+/// `out[key]` as a writable C-contiguous array of element type `T` and shape `shape`.
+fn out_array<'py, T: numpy::Element>(
+    out: &Bound<'py, PyDict>,
+    key: &str,
+    shape: &[usize],
+) -> PyResult<numpy::PyReadwriteArrayDyn<'py, T>> {
+    let want = || {
+        format!(
+            "expected out[{key:?}] a C-contiguous {} array of shape {shape:?}",
+            std::any::type_name::<T>()
+        )
+    };
+    let item = out
+        .get_item(key)?
+        .ok_or_else(|| to_py(SimError::vision("out", want())))?;
+    let arr = item
+        .cast_into::<numpy::PyArrayDyn<T>>()
+        .map_err(|_| to_py(SimError::vision("out", want())))?;
+    if arr.shape() != shape || !arr.is_c_contiguous() {
+        return Err(to_py(SimError::vision(
+            "out",
+            format!("{}, got shape {:?}", want(), arr.shape()),
+        )));
+    }
+    arr.try_readwrite().map_err(|_| {
+        to_py(SimError::vision(
+            "out",
+            format!("{key}: array is already borrowed"),
+        ))
+    })
 }
 
 /// Names of the semantic classes (index = pixel value of `semantic`).
