@@ -12,6 +12,7 @@ import sys
 COMMAND_MODULES = [
     "savn.commands.episodes",
     "savn.commands.data",
+    "savn.commands.vision",
 ]
 
 GROUPS = {

@@ -17,6 +17,7 @@ use crate::sensors::SceneEntry;
 use crate::SimError;
 
 mod batch;
+mod vision;
 
 create_exception!(
     _sim,
@@ -282,6 +283,7 @@ fn _sim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(scene_load, m)?)?;
     m.add_function(wrap_pyfunction!(scene_from_json, m)?)?;
     batch::register(m)?;
+    vision::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
