@@ -120,6 +120,7 @@ impl EnvConfig {
         }
         self.nav.check()?;
         self.scenes.check()?;
+        self.vision.check()?;
         for (i, s) in self.sensors.iter().enumerate() {
             if self.sensors[..i].contains(s) {
                 return Err(SimError::config(
