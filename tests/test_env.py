@@ -255,3 +255,19 @@ def test_gym_step_before_reset_raises():
     env = savn.make_vector_env(None, 2)
     with pytest.raises(gym.error.ResetNeeded):
         env.step(np.zeros(2, dtype=np.int64))
+
+
+def test_visual_sensors_in_the_vector_env():
+    env = savn.make_vector_env({"env": {"sensors": ["pose", "rgb", "depth"]}}, num_envs=3)
+    obs, _ = env.reset(seed=2)
+    assert env.observation_space.contains(obs)
+    assert obs["rgb"].shape == (3, 64, 64, 3) and obs["rgb"].dtype == np.uint8
+    assert obs["depth"].shape == (3, 64, 64, 1) and obs["depth"].dtype == np.float32
+    assert 0.0 <= obs["depth"].min() and obs["depth"].max() <= 1.0
+    # A turn changes the view; the same pose after four turns gives the same frame back.
+    first = obs["rgb"].copy()
+    for _ in range(4):
+        obs, *_ = env.step(np.full(3, 2))
+    assert np.array_equal(obs["rgb"], first)
+    obs, *_ = env.step(np.full(3, 2))
+    assert not np.array_equal(obs["rgb"], first)
