@@ -1,0 +1,359 @@
+//! Rendering arrivals and tails into sampled RIRs, omni or binaural.
+//!
+//! - Each discrete arrival becomes a per-band kernel: a sum of seven band-split, windowed-sinc
+//!   filters (they telescope to a band-limited delta, so equal gains give a pure fractional delay),
+//!   tabulated at [`PHASES`] sub-sample phases (fractional delays to 1/32 sample).
+//! - Binaural: the ears sit at +-90 degrees on a rigid sphere of radius a. Each ear's delay is
+//!   Woodworth's: -(a/c) cos(theta) on the lit side, (a/c)(theta - pi/2) in the shadow, theta the
+//!   angle between the arrival and the ear axis (ITD 0.66 ms at 90 degrees for a = 8.75 cm). Its
+//!   level is the magnitude of Brown & Duda's (1998) head-shadow filter
+//!   H(w, theta) = (1 + j alpha w / 2w0) / (1 + j w / 2w0), w0 = c/a,
+//!   alpha = (1 + alpha_min/2) + (1 - alpha_min/2) cos(theta / theta_min * pi), alpha_min 0.1,
+//!   theta_min 150 degrees, taken at the band centres and applied through the band kernel.
+//! - The late tail: per-band noise (power-complementary octave masks, unit variance) shaped by the
+//!   square root of the histogram energy per sample, interpolated between bin centres; the two
+//!   ears use independent noise, so the diffuse tail is decorrelated between them.
+
+use std::f64::consts::PI;
+
+use rand::Rng;
+use realfft::RealFftPlanner;
+
+use crate::error::{Result, SimError};
+use crate::scene::{BANDS_HZ, NUM_BANDS};
+use crate::util::rng_from;
+
+use super::paths::{Arrival, P3};
+use super::raytrace::Histograms;
+use super::SPEED_OF_SOUND;
+
+/// Kernel length in taps (odd; the centre tap is [`KERNEL_HALF`]).
+pub const KERNEL_LEN: usize = 129;
+pub const KERNEL_HALF: usize = KERNEL_LEN / 2;
+/// Sub-sample phases of the kernel table.
+pub const PHASES: usize = 32;
+
+/// Band kernels: `table[(phase * NUM_BANDS + band) * KERNEL_LEN + tap]`.
+#[derive(Clone, Debug)]
+pub struct BandKernels {
+    table: Vec<f32>,
+}
+
+fn band_edges(fs: f64) -> [f64; NUM_BANDS + 1] {
+    let mut e = [0.0; NUM_BANDS + 1];
+    for b in 1..NUM_BANDS {
+        e[b] = (BANDS_HZ[b - 1] * BANDS_HZ[b]).sqrt();
+    }
+    e[NUM_BANDS] = fs / 2.0;
+    e
+}
+
+impl BandKernels {
+    pub fn new(fs: f64) -> BandKernels {
+        let edges = band_edges(fs);
+        let mut table = vec![0f32; PHASES * NUM_BANDS * KERNEL_LEN];
+        let m = (KERNEL_LEN - 1) as f64;
+        for ph in 0..PHASES {
+            let frac = ph as f64 / PHASES as f64;
+            // Lowpass with cutoff fc (Hz) at tap n, centre KERNEL_HALF + frac.
+            let lp = |fc: f64, n: usize| -> f64 {
+                let x = n as f64 - KERNEL_HALF as f64 - frac;
+                let wc = 2.0 * fc / fs;
+                let sinc = if x.abs() < 1e-12 {
+                    wc
+                } else {
+                    (PI * wc * x).sin() / (PI * x)
+                };
+                let u = (n as f64 - frac) / m;
+                let w = if (0.0..=1.0).contains(&u) {
+                    0.42 - 0.5 * (2.0 * PI * u).cos() + 0.08 * (4.0 * PI * u).cos()
+                } else {
+                    0.0
+                };
+                sinc * w
+            };
+            for b in 0..NUM_BANDS {
+                for n in 0..KERNEL_LEN {
+                    let lo = if b == 0 { 0.0 } else { lp(edges[b], n) };
+                    let v = lp(edges[b + 1], n) - lo;
+                    table[(ph * NUM_BANDS + b) * KERNEL_LEN + n] = v as f32;
+                }
+            }
+        }
+        BandKernels { table }
+    }
+
+    /// Adds an arrival of per-band amplitude `gain` at `t` samples into `out`.
+    pub fn add(&self, out: &mut [f32], t: f64, gain: &[f64; NUM_BANDS]) {
+        if !t.is_finite() || t < -(KERNEL_HALF as f64) {
+            return;
+        }
+        let mut i0 = t.floor();
+        let mut ph = ((t - i0) * PHASES as f64).round() as usize;
+        if ph == PHASES {
+            ph = 0;
+            i0 += 1.0;
+        }
+        let start = i0 as i64 - KERNEL_HALF as i64;
+        let mut k = [0f32; KERNEL_LEN];
+        for (b, &g) in gain.iter().enumerate() {
+            let g = g as f32;
+            let row = &self.table[(ph * NUM_BANDS + b) * KERNEL_LEN..][..KERNEL_LEN];
+            for (kv, &rv) in k.iter_mut().zip(row) {
+                *kv += g * rv;
+            }
+        }
+        let len = out.len() as i64;
+        for (n, &kv) in k.iter().enumerate() {
+            let i = start + n as i64;
+            if i >= 0 && i < len {
+                out[i as usize] += kv;
+            }
+        }
+    }
+}
+
+/// Direction geometry of an arrival in the agent's frame at `heading` (0 faces +y, left
+/// turns positive): cosine of the angle to the left-ear axis.
+pub fn cos_to_left_ear(dir: P3, heading: f64) -> f64 {
+    let left = [-heading.cos(), -heading.sin()];
+    dir[0] * left[0] + dir[1] * left[1]
+}
+
+/// Woodworth's delay (seconds, relative to the head centre) of an ear at angle `theta` (radians)
+/// from the arrival direction.
+pub fn woodworth_delay(theta: f64, head_radius: f64) -> f64 {
+    let k = head_radius / SPEED_OF_SOUND;
+    if theta < PI / 2.0 {
+        -k * theta.cos()
+    } else {
+        k * (theta - PI / 2.0)
+    }
+}
+
+/// Magnitude of Brown & Duda's head-shadow filter at frequency `f` (Hz) for incidence angle
+/// `theta` (radians from the ear axis).
+pub fn head_shadow(f: f64, theta: f64, head_radius: f64) -> f64 {
+    let alpha_min = 0.1;
+    let theta_min = 150f64.to_radians();
+    let alpha = (1.0 + alpha_min / 2.0) + (1.0 - alpha_min / 2.0) * (theta / theta_min * PI).cos();
+    let w0 = SPEED_OF_SOUND / head_radius;
+    let x = 2.0 * PI * f / (2.0 * w0);
+    ((1.0 + (alpha * x).powi(2)) / (1.0 + x * x)).sqrt()
+}
+
+/// Renders the discrete arrivals. `heading = None` -> one omni channel in `out[0]`; otherwise
+/// `out[0]` left and `out[1]` right ear.
+pub fn render_arrivals(
+    k: &BandKernels,
+    arrivals: &[Arrival],
+    heading: Option<f64>,
+    head_radius: f64,
+    fs: f64,
+    out: &mut [Vec<f32>],
+) {
+    for a in arrivals {
+        match heading {
+            None => k.add(&mut out[0], a.delay * fs, &a.gain),
+            Some(h) => {
+                let c = cos_to_left_ear(a.dir, h).clamp(-1.0, 1.0);
+                for (ear, cos_t) in [(0usize, c), (1, -c)] {
+                    let theta = cos_t.acos();
+                    let t = (a.delay + woodworth_delay(theta, head_radius)) * fs;
+                    let g: [f64; NUM_BANDS] = std::array::from_fn(|b| {
+                        a.gain[b] * head_shadow(BANDS_HZ[b], theta, head_radius)
+                    });
+                    k.add(&mut out[ear], t, &g);
+                }
+            }
+        }
+    }
+}
+
+/// Unit-variance octave-band noise, two independent ears, `len` samples per band.
+#[derive(Clone, Debug)]
+pub struct TailNoise {
+    pub len: usize,
+    /// `data[(ear * NUM_BANDS + band) * len + n]`.
+    data: Vec<f32>,
+}
+
+impl TailNoise {
+    pub fn new(len: usize, fs: f64, seed: u64) -> Result<TailNoise> {
+        let len = len.max(2) & !1;
+        let mut planner = RealFftPlanner::<f64>::new();
+        let fwd = planner.plan_fft_forward(len);
+        let inv = planner.plan_fft_inverse(len);
+        let mut data = vec![0f32; 2 * NUM_BANDS * len];
+        let logc: Vec<f64> = BANDS_HZ.iter().map(|f| f.log2()).collect();
+        let mask = |b: usize, f: f64| -> f64 {
+            let lf = f.max(1e-3).log2();
+            if (b == 0 && lf <= logc[0]) || (b == NUM_BANDS - 1 && lf >= logc[NUM_BANDS - 1]) {
+                return 1.0;
+            }
+            if b > 0 && lf >= logc[b - 1] && lf <= logc[b] {
+                return (0.5 * PI * (lf - logc[b - 1])).sin();
+            }
+            if b + 1 < NUM_BANDS && lf >= logc[b] && lf <= logc[b + 1] {
+                return (0.5 * PI * (lf - logc[b])).cos();
+            }
+            0.0
+        };
+        let err = |e: realfft::FftError| SimError::Internal(format!("tail noise FFT: {e}"));
+        for ear in 0..2 {
+            let mut rng = rng_from(&[seed, 0x7A11, ear as u64]);
+            let mut x = fwd.make_input_vec();
+            for v in x.iter_mut() {
+                // Box-Muller normal deviate.
+                let u1: f64 = rng.random_range(1e-12..1.0);
+                let u2: f64 = rng.random();
+                *v = (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos();
+            }
+            let mut spec = fwd.make_output_vec();
+            fwd.process(&mut x, &mut spec).map_err(err)?;
+            for b in 0..NUM_BANDS {
+                let mut s = spec.clone();
+                for (i, c) in s.iter_mut().enumerate() {
+                    *c *= mask(b, i as f64 * fs / len as f64);
+                }
+                s[0].im = 0.0;
+                if let Some(last) = s.last_mut() {
+                    last.im = 0.0;
+                }
+                let mut y = inv.make_output_vec();
+                inv.process(&mut s, &mut y).map_err(err)?;
+                let var = y.iter().map(|v| v * v).sum::<f64>() / len as f64;
+                let norm = if var > 0.0 { 1.0 / var.sqrt() } else { 0.0 };
+                let dst = &mut data[(ear * NUM_BANDS + b) * len..][..len];
+                for (d, v) in dst.iter_mut().zip(&y) {
+                    *d = (v * norm) as f32;
+                }
+            }
+        }
+        Ok(TailNoise { len, data })
+    }
+
+    fn band(&self, ear: usize, b: usize) -> &[f32] {
+        &self.data[(ear * NUM_BANDS + b) * self.len..][..self.len]
+    }
+
+    /// Adds the tail of one receiver's histogram (`hist`: bins x bands) to `out` using the
+    /// noise of `ear`, read from `offset` (wrapping).
+    pub fn add_tail(
+        &self,
+        hist: &[f32],
+        h: &Histograms,
+        fs: f64,
+        ear: usize,
+        offset: usize,
+        out: &mut [f32],
+    ) {
+        let spb = h.bin_s * fs;
+        let bins = h.bins;
+        if bins == 0 {
+            return;
+        }
+        // Amplitude envelope per bin centre.
+        let amp: Vec<f64> = hist
+            .iter()
+            .map(|&e| (f64::from(e).max(0.0) / spb).sqrt())
+            .collect();
+        for b in 0..NUM_BANDS {
+            if (0..bins).all(|i| amp[i * NUM_BANDS + b] == 0.0) {
+                continue;
+            }
+            let noise = self.band(ear, b);
+            for (n, o) in out.iter_mut().enumerate() {
+                let x = n as f64 / spb - 0.5;
+                let i = x.floor();
+                let f = x - i;
+                let i = i as i64;
+                let at = |j: i64| -> f64 {
+                    if j < 0 || j as usize >= bins {
+                        // Before the first bin centre the envelope holds; after the last it ends.
+                        if j < 0 {
+                            amp[b]
+                        } else {
+                            0.0
+                        }
+                    } else {
+                        amp[j as usize * NUM_BANDS + b]
+                    }
+                };
+                let env = at(i) * (1.0 - f) + at(i + 1) * f;
+                if env != 0.0 {
+                    *o += (env * f64::from(noise[(offset + n) % self.len])) as f32;
+                }
+            }
+        }
+    }
+}
+
+/// Raised-cosine fade over the last `frac` of the signal.
+pub fn fade_out(x: &mut [f32], frac: f64) {
+    let n = x.len();
+    let m = ((n as f64 * frac) as usize).max(1).min(n);
+    for i in 0..m {
+        let u = (i as f64 + 1.0) / m as f64;
+        x[n - m + i] *= (0.5 * (1.0 + (PI * u).cos())) as f32;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kernels_telescope_to_a_fractional_delay() {
+        let k = BandKernels::new(16000.0);
+        let mut out = vec![0f32; 400];
+        k.add(&mut out, 200.25, &[1.0; NUM_BANDS]);
+        // Peak at 200, the next sample carries the fraction; energy ~ 1.
+        let peak = out
+            .iter()
+            .enumerate()
+            .fold((0, 0f32), |b, (i, &v)| if v > b.1 { (i, v) } else { b });
+        assert_eq!(peak.0, 200);
+        assert!(out[201] > out[199]);
+        let e: f32 = out.iter().map(|v| v * v).sum();
+        assert!((e - 1.0).abs() < 0.1, "{e}");
+        // Integer delay: (almost) a delta.
+        let mut d = vec![0f32; 400];
+        k.add(&mut d, 100.0, &[0.5; NUM_BANDS]);
+        assert!((d[100] - 0.5).abs() < 1e-3 && d[99].abs() < 1e-3);
+    }
+
+    #[test]
+    fn woodworth_and_head_shadow() {
+        let a = 0.0875;
+        let itd = woodworth_delay(PI, a) - woodworth_delay(0.0, a);
+        assert!((itd - a / SPEED_OF_SOUND * (1.0 + PI / 2.0)).abs() < 1e-12);
+        assert!(itd > 0.6e-3 && itd < 0.7e-3);
+        assert!(head_shadow(4000.0, 0.0, a) > 1.5);
+        assert!(head_shadow(4000.0, PI * 0.83, a) < 0.4);
+        assert!(head_shadow(8000.0, PI * 0.83, a) < 0.2);
+        assert!((head_shadow(125.0, PI, a) - 1.0).abs() < 0.1);
+        // Facing +y, a source at -x (the left) is on the left ear's axis.
+        assert!((cos_to_left_ear([-1.0, 0.0, 0.0], 0.0) - 1.0).abs() < 1e-12);
+        // Turned to face -x, that source is straight ahead.
+        assert!(cos_to_left_ear([-1.0, 0.0, 0.0], PI / 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn tail_noise_is_unit_variance_and_ears_decorrelated() {
+        let n = TailNoise::new(16000, 16000.0, 3).unwrap();
+        for b in 0..NUM_BANDS {
+            let x = n.band(0, b);
+            let v: f64 = x.iter().map(|&s| f64::from(s).powi(2)).sum::<f64>() / x.len() as f64;
+            assert!((v - 1.0).abs() < 1e-3);
+        }
+        let (l, r) = (n.band(0, 3), n.band(1, 3));
+        let c: f64 = l
+            .iter()
+            .zip(r)
+            .map(|(&a, &b)| f64::from(a * b))
+            .sum::<f64>()
+            / l.len() as f64;
+        assert!(c.abs() < 0.1, "{c}");
+    }
+}

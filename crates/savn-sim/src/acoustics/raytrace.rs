@@ -1,0 +1,373 @@
+//! Stochastic ray tracing of the late reverberation: rays leave the source uniformly over the
+//! sphere, reflect off walls, lintels, furniture, floor and ceiling (energy x (1 - absorption) per
+//! band; with the surface's scattering probability the new direction is Lambertian, otherwise
+//! specular) and deposit energy into per-band histograms of every receiver sphere they cross.
+//!
+//! Hybrid rule (as in pyroomacoustics' hybrid simulator): a ray's energy is recorded only once
+//! it has been scattered or has made more specular reflections than the image-source order, so
+//! the early specular part is not counted twice.
+//!
+//! Estimator: a ray of energy E crossing a sphere of radius R along a chord of length l adds
+//! E * l / V * 4 pi = 3 E l / R^3, which for the direct sound averages to 1 / d^2 (the energy
+//! of an arrival of amplitude 1 / d): histograms are in squared-sample units of the RIR.
+
+use rand::Rng;
+
+use crate::scene::geom;
+use crate::scene::NUM_BANDS;
+use crate::util::rng_from;
+
+use super::paths::{xy, Geometry, P3};
+use super::{AIR_DB_PER_M, SPEED_OF_SOUND};
+
+/// Ray tracing parameters.
+#[derive(Clone, Copy, Debug)]
+pub struct TraceParams {
+    pub rays: u32,
+    pub radius: f64,
+    pub bin_s: f64,
+    pub max_time: f64,
+    /// Energy is recorded from this specular order on (image-source order + 1), or once scattered.
+    pub record_from: u32,
+    pub seed: u64,
+}
+
+/// Energy histograms: `data[(receiver * bins + bin) * NUM_BANDS + band]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Histograms {
+    pub bins: usize,
+    pub bin_s: f64,
+    pub data: Vec<f32>,
+}
+
+impl Histograms {
+    pub fn receiver(&self, r: usize) -> &[f32] {
+        let n = self.bins * NUM_BANDS;
+        &self.data[r * n..(r + 1) * n]
+    }
+    pub fn bytes(&self) -> usize {
+        self.data.len() * 4
+    }
+}
+
+/// A uniform grid over the receivers' plan positions for segment queries.
+struct ReceiverGrid {
+    origin: [f64; 2],
+    cell: f64,
+    cols: usize,
+    rows: usize,
+    cells: Vec<Vec<u32>>,
+}
+
+impl ReceiverGrid {
+    fn new(receivers: &[P3], cell: f64) -> ReceiverGrid {
+        let mut lo = [f64::INFINITY; 2];
+        let mut hi = [f64::NEG_INFINITY; 2];
+        for p in receivers {
+            for k in 0..2 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        if receivers.is_empty() {
+            lo = [0.0; 2];
+            hi = [0.0; 2];
+        }
+        let cols = ((hi[0] - lo[0]) / cell).floor() as usize + 1;
+        let rows = ((hi[1] - lo[1]) / cell).floor() as usize + 1;
+        let mut cells = vec![Vec::new(); cols * rows];
+        for (i, p) in receivers.iter().enumerate() {
+            let c = ((p[0] - lo[0]) / cell).floor() as usize;
+            let r = ((p[1] - lo[1]) / cell).floor() as usize;
+            cells[r.min(rows - 1) * cols + c.min(cols - 1)].push(i as u32);
+        }
+        ReceiverGrid {
+            origin: lo,
+            cell,
+            cols,
+            rows,
+            cells,
+        }
+    }
+
+    /// Calls `f` for every receiver whose cell meets the plan box [lo, hi].
+    fn for_each_in(&self, lo: [f64; 2], hi: [f64; 2], mut f: impl FnMut(u32)) {
+        let cx = |x: f64| ((x - self.origin[0]) / self.cell).floor();
+        let cy = |y: f64| ((y - self.origin[1]) / self.cell).floor();
+        let c0 = cx(lo[0]).max(0.0) as usize;
+        let r0 = cy(lo[1]).max(0.0) as usize;
+        let c1 = cx(hi[0]);
+        let r1 = cy(hi[1]);
+        if c1 < 0.0 || r1 < 0.0 {
+            return;
+        }
+        let c1 = (c1 as usize).min(self.cols - 1);
+        let r1 = (r1 as usize).min(self.rows - 1);
+        for r in r0..=r1 {
+            for c in c0..=c1 {
+                for &i in &self.cells[r * self.cols + c] {
+                    f(i);
+                }
+            }
+        }
+    }
+}
+
+/// First surface hit by the ray o + t d (t > 0): (t, unit normal facing the ray, material).
+fn first_hit(g: &Geometry, o: P3, d: P3) -> Option<(f64, P3, usize)> {
+    let mut best: Option<(f64, P3, usize)> = None;
+    let mut take = |t: f64, n: P3, m: usize| {
+        if t > 1e-9 && best.is_none_or(|b| t < b.0) {
+            best = Some((t, n, m));
+        }
+    };
+    let dp = xy(d);
+    let planar = geom::norm(dp) > 1e-12;
+    let face_normal = |a: [f64; 2], b: [f64; 2]| {
+        let s = geom::sub(b, a);
+        let l = geom::norm(s);
+        let mut n = [-s[1] / l, s[0] / l, 0.0];
+        if n[0] * d[0] + n[1] * d[1] > 0.0 {
+            n = [-n[0], -n[1], 0.0];
+        }
+        n
+    };
+    if planar {
+        for w in &g.panels {
+            if let Some((t, _)) = geom::ray_segment(xy(o), dp, w.a, w.b) {
+                let z = o[2] + t * d[2];
+                if z >= w.z0 && z <= w.z1 {
+                    take(t, face_normal(w.a, w.b), w.material);
+                }
+            }
+        }
+    }
+    for b in &g.boxes {
+        if planar {
+            for (a, c) in geom::rect_edges(b.min, b.max) {
+                if let Some((t, _)) = geom::ray_segment(xy(o), dp, a, c) {
+                    let z = o[2] + t * d[2];
+                    if (0.0..=b.height).contains(&z) {
+                        take(t, face_normal(a, c), b.material);
+                    }
+                }
+            }
+        }
+        if d[2] < 0.0 && o[2] > b.height {
+            let t = (b.height - o[2]) / d[2];
+            let p = [o[0] + t * d[0], o[1] + t * d[1]];
+            if geom::point_in_rect(p, b.min, b.max) {
+                take(t, [0.0, 0.0, 1.0], b.material);
+            }
+        }
+    }
+    if d[2] < 0.0 {
+        let t = -o[2] / d[2];
+        let p = [o[0] + t * d[0], o[1] + t * d[1]];
+        // Outside every room the floor is missing: the ray leaves the scene.
+        match g.floor_material(p) {
+            Some(m) => take(t, [0.0, 0.0, 1.0], m),
+            None => take(t, [0.0, 0.0, 1.0], usize::MAX),
+        }
+    } else if d[2] > 0.0 {
+        take(
+            (g.ceiling - o[2]) / d[2],
+            [0.0, 0.0, -1.0],
+            g.ceiling_material,
+        );
+    }
+    best
+}
+
+fn random_unit(rng: &mut impl Rng) -> P3 {
+    let z: f64 = rng.random_range(-1.0..1.0);
+    let phi: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+    let r = (1.0 - z * z).max(0.0).sqrt();
+    [r * phi.cos(), r * phi.sin(), z]
+}
+
+/// A cosine-weighted direction around the unit normal `n`.
+fn lambert(rng: &mut impl Rng, n: P3) -> P3 {
+    let v = random_unit(rng);
+    let s = [n[0] + v[0], n[1] + v[1], n[2] + v[2]];
+    let l = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
+    if l < 1e-9 {
+        n
+    } else {
+        [s[0] / l, s[1] / l, s[2] / l]
+    }
+}
+
+/// Traces `p.rays` rays from `source` and returns the energy histograms of all `receivers`.
+pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> Histograms {
+    let bins = (p.max_time / p.bin_s).ceil() as usize;
+    let mut data = vec![0f32; receivers.len() * bins * NUM_BANDS];
+    if p.rays == 0 || receivers.is_empty() {
+        return Histograms {
+            bins,
+            bin_s: p.bin_s,
+            data,
+        };
+    }
+    let grid = ReceiverGrid::new(receivers, p.radius.max(0.25));
+    let r = p.radius;
+    let r2 = r * r;
+    let k_est = 3.0 / (r * r * r);
+    let max_len = p.max_time * SPEED_OF_SOUND;
+    let e0 = 1.0 / f64::from(p.rays);
+    // Energy attenuation of air per metre, per band (natural log units).
+    let air: [f64; NUM_BANDS] =
+        std::array::from_fn(|b| AIR_DB_PER_M[b] * std::f64::consts::LN_10 / 10.0);
+    let key = [
+        source[0].to_bits(),
+        source[1].to_bits(),
+        source[2].to_bits(),
+    ];
+    for ray in 0..p.rays {
+        let mut rng = rng_from(&[p.seed, 0xACu64, key[0], key[1], key[2], u64::from(ray)]);
+        let mut o = source;
+        let mut d = random_unit(&mut rng);
+        let mut energy = [e0; NUM_BANDS];
+        let mut travelled = 0.0;
+        let mut order = 0u32;
+        let mut scattered = false;
+        while travelled < max_len {
+            let Some((t, n, mat)) = first_hit(g, o, d) else {
+                break;
+            };
+            let seg = t.min(max_len - travelled);
+            if scattered || order >= p.record_from {
+                let q = [o[0] + seg * d[0], o[1] + seg * d[1], o[2] + seg * d[2]];
+                let lo = [o[0].min(q[0]) - r, o[1].min(q[1]) - r];
+                let hi = [o[0].max(q[0]) + r, o[1].max(q[1]) + r];
+                grid.for_each_in(lo, hi, |i| {
+                    let c = receivers[i as usize];
+                    let w = [c[0] - o[0], c[1] - o[1], c[2] - o[2]];
+                    let tc = w[0] * d[0] + w[1] * d[1] + w[2] * d[2];
+                    let dd = w[0] * w[0] + w[1] * w[1] + w[2] * w[2] - tc * tc;
+                    if dd >= r2 {
+                        return;
+                    }
+                    let half = (r2 - dd).sqrt();
+                    let (a, b) = ((tc - half).max(0.0), (tc + half).min(seg));
+                    if b <= a {
+                        return;
+                    }
+                    let at = travelled + 0.5 * (a + b);
+                    let bin = (at / SPEED_OF_SOUND / p.bin_s) as usize;
+                    if bin >= bins {
+                        return;
+                    }
+                    let base = ((i as usize) * bins + bin) * NUM_BANDS;
+                    let l = b - a;
+                    for k in 0..NUM_BANDS {
+                        data[base + k] += (energy[k] * k_est * l * (-air[k] * at).exp()) as f32;
+                    }
+                });
+            }
+            if seg < t || mat == usize::MAX {
+                break;
+            }
+            travelled += t;
+            let hit = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+            let a = &g.absorption[mat];
+            let s = &g.scattering[mat];
+            for k in 0..NUM_BANDS {
+                energy[k] *= 1.0 - a[k];
+            }
+            if energy.iter().all(|&e| e < e0 * 1e-9) {
+                break;
+            }
+            let s_mean = s.iter().sum::<f64>() / NUM_BANDS as f64;
+            if s_mean > 0.0 && rng.random::<f64>() < s_mean {
+                d = lambert(&mut rng, n);
+                scattered = true;
+            } else {
+                let dn = d[0] * n[0] + d[1] * n[1] + d[2] * n[2];
+                d = [
+                    d[0] - 2.0 * dn * n[0],
+                    d[1] - 2.0 * dn * n[1],
+                    d[2] - 2.0 * dn * n[2],
+                ];
+            }
+            order += 1;
+            o = [
+                hit[0] + 1e-7 * n[0],
+                hit[1] + 1e-7 * n[1],
+                hit[2] + 1e-7 * n[2],
+            ];
+        }
+    }
+    Histograms {
+        bins,
+        bin_s: p.bin_s,
+        data,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::Scene;
+
+    fn params(record_from: u32) -> TraceParams {
+        TraceParams {
+            rays: 3000,
+            radius: 0.5,
+            bin_s: 0.004,
+            max_time: 0.3,
+            record_from,
+            seed: 1,
+        }
+    }
+
+    #[test]
+    fn direct_energy_matches_inverse_square_in_free_field() {
+        let s = Scene::shoebox(40.0, 40.0, 40.0, 1.0, 0.0).unwrap();
+        let g = Geometry::new(&s);
+        let src = [20.0, 20.0, 20.0];
+        let rec = [[23.0, 20.0, 20.0], [26.0, 20.0, 20.0]];
+        let mut p = params(0);
+        p.rays = 40000;
+        let h = trace(&g, src, &rec, &p);
+        let e: Vec<f64> = (0..2)
+            .map(|i| {
+                h.receiver(i)
+                    .iter()
+                    .step_by(NUM_BANDS)
+                    .map(|&v| f64::from(v))
+                    .sum()
+            })
+            .collect();
+        assert!((e[0] * 9.0 - 1.0).abs() < 0.15, "{e:?}");
+        assert!((e[1] * 36.0 - 1.0).abs() < 0.3, "{e:?}");
+        // Arrival bin = distance / c.
+        let first = h.receiver(0).iter().position(|&v| v > 0.0).unwrap() / NUM_BANDS;
+        assert_eq!(first, (3.0 / SPEED_OF_SOUND / 0.004) as usize);
+        // The hybrid rule: from order 1 on, the fully absorbing room records nothing.
+        p.record_from = 1;
+        assert!(trace(&g, src, &rec, &p).data.iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn reverberant_energy_decays_and_respects_absorption() {
+        let rec = [[4.0, 3.0, 1.5]];
+        let src = [2.0, 2.0, 1.5];
+        let tot = |a: f64| {
+            let s = Scene::shoebox(6.0, 5.0, 3.0, a, 0.0).unwrap();
+            let g = Geometry::new(&s);
+            let h = trace(&g, src, &rec, &params(1));
+            let band = |lo: usize, hi: usize| -> f64 {
+                (lo..hi).map(|b| f64::from(h.data[b * NUM_BANDS + 3])).sum()
+            };
+            (band(10, 30), band(50, 70))
+        };
+        let (early, late) = tot(0.2);
+        assert!(early > late * 2.0, "early {early} late {late}");
+        let (early_hi, _) = tot(0.6);
+        assert!(
+            early_hi < early,
+            "more absorption must lower the reverberant energy"
+        );
+    }
+}
