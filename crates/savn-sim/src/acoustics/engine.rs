@@ -526,3 +526,67 @@ impl Engine {
 fn bits(p: P3) -> [u64; 3] {
     [p[0].to_bits(), p[1].to_bits(), p[2].to_bits()]
 }
+
+/// One-off mixture between points (no cache): the mean over sources of clip (*) RIR, first
+/// second kept; `[channels * 16000]` (channels 2 when `heading` is given, else 1).
+pub fn mix_points(
+    scene: &Scene,
+    cfg: &AudioConfig,
+    sources: &[P3],
+    clips: &[&[f32]],
+    receiver: P3,
+    heading: Option<f64>,
+) -> Result<Vec<f32>> {
+    if sources.is_empty() || sources.len() != clips.len() {
+        return Err(SimError::argument(
+            "sources",
+            format!(
+                "expected one clip per source and at least one source, got {} sources and {} clips",
+                sources.len(),
+                clips.len()
+            ),
+        ));
+    }
+    for (i, c) in clips.iter().enumerate() {
+        if c.len() != WAVE_LEN {
+            return Err(SimError::audio(
+                "clips",
+                format!(
+                    "expected clips of {WAVE_LEN} samples, clip {i} has {}",
+                    c.len()
+                ),
+            ));
+        }
+        if let Some(j) = c.iter().position(|v| !v.is_finite()) {
+            return Err(SimError::audio(
+                "clips",
+                format!("expected finite samples, clip {i} has {} at {j}", c[j]),
+            ));
+        }
+    }
+    let plans = Plans::new(WAVE_LEN, cfg.rir_len());
+    let mut s = plans.scratch();
+    let ch = if heading.is_some() { 2 } else { 1 };
+    let nb = plans.num_bins();
+    for acc in s.acc.iter_mut() {
+        acc.fill(Complex32::new(0.0, 0.0));
+    }
+    let w = 1.0 / sources.len() as f32;
+    let mut cs = vec![Complex32::new(0.0, 0.0); nb];
+    let mut rs = vec![Complex32::new(0.0, 0.0); nb];
+    for (src, clip) in sources.iter().zip(clips) {
+        let rir = rir_points(scene, cfg, *src, receiver, heading)?;
+        plans.spectrum(clip, &mut cs, &mut s)?;
+        for (ear, r) in rir.iter().enumerate() {
+            plans.spectrum(r, &mut rs, &mut s)?;
+            for ((a, &x), &y) in s.acc[ear].iter_mut().zip(&cs).zip(&rs) {
+                *a += x * y * w;
+            }
+        }
+    }
+    let mut out = vec![0f32; ch * WAVE_LEN];
+    for ear in 0..ch {
+        plans.inverse_into(ear, &mut out[ear * WAVE_LEN..(ear + 1) * WAVE_LEN], &mut s)?;
+    }
+    Ok(out)
+}

@@ -291,6 +291,7 @@ pub struct EdgePaths {
 }
 
 impl EdgePaths {
+    #[allow(clippy::needless_range_loop)]
     pub fn new(g: &Geometry, source: P3, ear_height: f64) -> EdgePaths {
         let z = 0.5 * (source[2] + ear_height);
         let n = g.edges.len();

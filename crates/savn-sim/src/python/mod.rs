@@ -2,6 +2,8 @@
 //! GIL around core calls, map [`SimError`] to Python exceptions in one place ([`to_py`]).
 //! Feature areas live in submodules, each with a `register` function.
 
+mod acoustics;
+
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -254,6 +256,7 @@ fn _sim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(scene_generate, m)?)?;
     m.add_function(wrap_pyfunction!(scene_load, m)?)?;
     m.add_function(wrap_pyfunction!(scene_from_json, m)?)?;
+    acoustics::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
