@@ -11,6 +11,7 @@ import sys
 # Feature modules that contribute commands (order = order in --help).
 COMMAND_MODULES = [
     "savn.commands.episodes",
+    "savn.commands.audio",
 ]
 
 GROUPS = {
