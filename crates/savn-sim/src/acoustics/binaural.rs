@@ -10,7 +10,7 @@
 //!   H(w, theta) = (1 + j alpha w / 2w0) / (1 + j w / 2w0), w0 = c/a,
 //!   alpha = (1 + alpha_min/2) + (1 - alpha_min/2) cos(theta / theta_min * pi), alpha_min 0.1,
 //!   theta_min 150 degrees, taken at the band centres and applied through the band kernel.
-//! - The late tail: per-band noise (power-complementary octave masks, unit variance) shaped by the
+//! - The late tail: per-band noise (independent white noise per band through power-complementary octave masks) shaped by the
 //!   square root of the histogram energy per sample, interpolated between bin centres; the two
 //!   ears use independent noise, so the diffuse tail is decorrelated between them.
 
@@ -170,7 +170,7 @@ pub fn render_arrivals(
     }
 }
 
-/// Unit-variance octave-band noise, two independent ears, `len` samples per band.
+/// Octave-band noises whose variances sum to 1 (independent per band and ear).
 #[derive(Clone, Debug)]
 pub struct TailNoise {
     pub len: usize,
@@ -201,18 +201,24 @@ impl TailNoise {
         };
         let err = |e: realfft::FftError| SimError::Internal(format!("tail noise FFT: {e}"));
         for ear in 0..2 {
-            let mut rng = rng_from(&[seed, 0x7A11, ear as u64]);
-            let mut x = fwd.make_input_vec();
-            for v in x.iter_mut() {
-                // Box-Muller normal deviate.
-                let u1: f64 = rng.random_range(1e-12..1.0);
-                let u2: f64 = rng.random();
-                *v = (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos();
-            }
-            let mut spec = fwd.make_output_vec();
-            fwd.process(&mut x, &mut spec).map_err(err)?;
             for b in 0..NUM_BANDS {
-                let mut s = spec.clone();
+                // Independent unit white noise per ear and band, so bands add in energy.
+                let mut rng = rng_from(&[seed, 0x7A11, ear as u64, b as u64]);
+                let mut x = fwd.make_input_vec();
+                for v in x.iter_mut() {
+                    // Box-Muller normal deviate.
+                    let u1: f64 = rng.random_range(1e-12..1.0);
+                    let u2: f64 = rng.random();
+                    *v = (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos();
+                }
+                let var = x.iter().map(|v| v * v).sum::<f64>() / len as f64;
+                let mean = x.iter().sum::<f64>() / len as f64;
+                let sd = (var - mean * mean).max(1e-30).sqrt();
+                for v in x.iter_mut() {
+                    *v = (*v - mean) / sd;
+                }
+                let mut s = fwd.make_output_vec();
+                fwd.process(&mut x, &mut s).map_err(err)?;
                 for (i, c) in s.iter_mut().enumerate() {
                     *c *= mask(b, i as f64 * fs / len as f64);
                 }
@@ -222,8 +228,9 @@ impl TailNoise {
                 }
                 let mut y = inv.make_output_vec();
                 inv.process(&mut s, &mut y).map_err(err)?;
-                let var = y.iter().map(|v| v * v).sum::<f64>() / len as f64;
-                let norm = if var > 0.0 { 1.0 / var.sqrt() } else { 0.0 };
+                // Power-complementary masks: the bands' variances are their shares of the
+                // spectrum and sum to 1 (equal band energies E give a white tail of energy E).
+                let norm = 1.0 / len as f64;
                 let dst = &mut data[(ear * NUM_BANDS + b) * len..][..len];
                 for (d, v) in dst.iter_mut().zip(&y) {
                     *d = (v * norm) as f32;
@@ -340,20 +347,25 @@ mod tests {
     }
 
     #[test]
-    fn tail_noise_is_unit_variance_and_ears_decorrelated() {
+    fn tail_noise_bands_split_unit_white_noise_and_ears_decorrelated() {
         let n = TailNoise::new(16000, 16000.0, 3).unwrap();
-        for b in 0..NUM_BANDS {
-            let x = n.band(0, b);
-            let v: f64 = x.iter().map(|&s| f64::from(s).powi(2)).sum::<f64>() / x.len() as f64;
-            assert!((v - 1.0).abs() < 1e-3);
-        }
-        let (l, r) = (n.band(0, 3), n.band(1, 3));
+        let var = |x: &[f32]| x.iter().map(|&s| f64::from(s).powi(2)).sum::<f64>() / x.len() as f64;
+        let v: Vec<f64> = (0..NUM_BANDS).map(|b| var(n.band(0, b))).collect();
+        // Shares grow with the octaves' bandwidth; the top band (above 8 kHz / sqrt 2 ...) is wide.
+        assert!(v[0] < v[3] && v[3] < v[5], "{v:?}");
+        let sum: Vec<f32> = (0..n.len)
+            .map(|i| (0..NUM_BANDS).map(|b| n.band(0, b)[i]).sum())
+            .collect();
+        let total: f64 = v.iter().sum();
+        assert!((total - 1.0).abs() < 0.02, "{total}");
+        assert!((var(&sum) - 1.0).abs() < 0.05, "{}", var(&sum));
+        let (l, r) = (n.band(0, 5), n.band(1, 5));
         let c: f64 = l
             .iter()
             .zip(r)
             .map(|(&a, &b)| f64::from(a * b))
             .sum::<f64>()
             / l.len() as f64;
-        assert!(c.abs() < 0.1, "{c}");
+        assert!(c.abs() < 0.1 * v[5], "{c}");
     }
 }

@@ -1,0 +1,197 @@
+//! Acoustics integration tests: textbook checks on RIRs and determinism of the audio sensors.
+
+use std::sync::Arc;
+
+use savn_sim::acoustics::engine::{rir_points, Engine, Mixture};
+use savn_sim::acoustics::{AudioConfig, SPEED_OF_SOUND};
+use savn_sim::dsp::WAVE_LEN;
+use savn_sim::episode::Source;
+use savn_sim::nav::{NavConfig, NavGraph};
+use savn_sim::scene::generate::{generate, LayoutKind};
+use savn_sim::scene::Scene;
+use savn_sim::sensors::{ClipBank, SceneEntry};
+
+fn energy(x: &[f32]) -> f64 {
+    x.iter().map(|&v| f64::from(v).powi(2)).sum()
+}
+
+#[test]
+fn direct_delay_is_distance_over_c_and_amplitude_inverse_distance() {
+    let room = Scene::shoebox(30.0, 30.0, 30.0, 1.0, 0.0).unwrap();
+    let cfg = AudioConfig {
+        rays: 0,
+        rir_seconds: 0.1,
+        ..AudioConfig::default()
+    };
+    let src = [15.0, 15.0, 15.0];
+    let mut lv = Vec::new();
+    for d in [1.5, 3.0, 6.0] {
+        let h = rir_points(&room, &cfg, src, [15.0, 15.0 + d, 15.0], None).unwrap();
+        let peak = h[0]
+            .iter()
+            .enumerate()
+            .fold(
+                (0, 0f32),
+                |b, (i, &v)| if v.abs() > b.1 { (i, v.abs()) } else { b },
+            )
+            .0;
+        let want = d / SPEED_OF_SOUND * 16000.0;
+        assert!((peak as f64 - want).abs() <= 1.0, "{d}: {peak} vs {want}");
+        lv.push(energy(&h[0]).sqrt());
+    }
+    assert!((lv[0] / lv[1] - 2.0).abs() < 0.06, "{lv:?}");
+    assert!((lv[0] / lv[2] - 4.0).abs() < 0.2, "{lv:?}");
+}
+
+#[test]
+fn itd_sign_follows_the_side() {
+    let room = Scene::shoebox(30.0, 30.0, 30.0, 1.0, 0.0).unwrap();
+    let cfg = AudioConfig {
+        rays: 0,
+        rir_seconds: 0.1,
+        ..AudioConfig::default()
+    };
+    let rcv = [15.0, 15.0, 1.5];
+    let onset = |x: &[f32]| {
+        let m = x.iter().fold(0f32, |a, &v| a.max(v.abs()));
+        x.iter().position(|&v| v.abs() > 0.5 * m).unwrap()
+    };
+    // Facing +y: a source at -x is on the left.
+    let h = rir_points(&room, &cfg, [12.0, 15.0, 1.5], rcv, Some(0.0)).unwrap();
+    let (l, r) = (onset(&h[0]), onset(&h[1]));
+    assert!(r > l + 8 && r < l + 12, "{l} {r}");
+    assert!(energy(&h[0]) > energy(&h[1]));
+    // Facing -y the same source is on the right.
+    let h = rir_points(
+        &room,
+        &cfg,
+        [12.0, 15.0, 1.5],
+        rcv,
+        Some(std::f64::consts::PI),
+    )
+    .unwrap();
+    assert!(onset(&h[0]) > onset(&h[1]) + 8);
+}
+
+#[test]
+fn reverberant_energy_matches_the_diffuse_field() {
+    // Sabine/Eyring diffuse field: integral of h^2 after the direct sound ~ 16 pi (1 - a) / (S a)
+    // in 1/r^2 units (within the ray-tracing noise and the geometric model's spread).
+    let (w, d, h, a) = (8.0, 6.0, 3.0, 0.3);
+    let room = Scene::shoebox(w, d, h, a, 0.0).unwrap();
+    let cfg = AudioConfig {
+        rir_seconds: 1.0,
+        ..AudioConfig::default()
+    };
+    let rir = rir_points(&room, &cfg, [2.0, 3.0, 1.5], [4.0, 3.0, 1.5], None).unwrap();
+    let rev = energy(&rir[0][110..]);
+    let s = 2.0 * (w * d + w * h + d * h);
+    let theory = 16.0 * std::f64::consts::PI * (1.0 - a) / (s * a);
+    assert!(
+        rev > 0.6 * theory && rev < 1.6 * theory,
+        "{rev} vs {theory}"
+    );
+}
+
+fn bank() -> Arc<ClipBank> {
+    let clips: Vec<f32> = (0..3 * WAVE_LEN)
+        .map(|i| (((i * 7919) % 1000) as f32 / 1000.0 - 0.5) * ((i / WAVE_LEN) as f32 + 1.0))
+        .collect();
+    Arc::new(ClipBank {
+        clips,
+        clip_len: WAVE_LEN,
+        class_of_clip: vec![0, 1, 2],
+        num_classes: 3,
+        sample_rate: 16000,
+    })
+}
+
+#[test]
+fn step_audio_is_deterministic_across_threads_and_cache_states() {
+    let scene = generate(LayoutKind::Apartment, 5, "apt").unwrap();
+    let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
+    let entry = SceneEntry { scene, graph };
+    let n = entry.graph.num_nodes() as u32;
+    let cfg = AudioConfig {
+        rays: 300,
+        cache_bytes: 2_000_000,
+        ..AudioConfig::default()
+    };
+    let src = |node: u32, clip: u32| {
+        let p = entry.graph.position(node);
+        Source {
+            node,
+            position: [p[0], p[1], 1.5],
+            class_id: clip,
+            clip_id: clip,
+        }
+    };
+    let poses: Vec<(Vec<Source>, u32, u8)> = (0..8u32)
+        .map(|i| {
+            (
+                vec![src(i * 7 % n, 0), src((i * 13 + 5) % n, 2)],
+                (i * 31 + 3) % n,
+                (i % 4) as u8,
+            )
+        })
+        .collect();
+    let run = |threads: usize| -> Vec<Vec<f32>> {
+        let engine = Engine::new(&cfg, 1, bank()).unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let out = pool.install(|| {
+            use rayon::prelude::*;
+            poses
+                .par_iter()
+                .map(|(s, r, h)| {
+                    let mut dsp = engine.plans.scratch();
+                    let mut w = vec![0f32; 2 * WAVE_LEN];
+                    engine
+                        .step_waveform(0, &entry, s, 0, *r, *h, Mixture::All, &mut dsp, &mut w)
+                        .unwrap();
+                    w
+                })
+                .collect::<Vec<_>>()
+        });
+        let st = engine.cache_stats();
+        assert!(st.peak_bytes <= st.budget_bytes);
+        out
+    };
+    let a = run(1);
+    let b = run(3);
+    assert_eq!(a, b);
+    assert!(a
+        .iter()
+        .all(|w| w.iter().all(|v| v.is_finite()) && energy(w) > 0.0));
+}
+
+#[test]
+fn bad_input_is_an_error_not_a_panic() {
+    let room = Scene::shoebox(6.0, 5.0, 3.0, 0.2, 0.0).unwrap();
+    let cfg = AudioConfig::default();
+    let e = rir_points(&room, &cfg, [7.0, 1.0, 1.5], [2.0, 2.0, 1.5], None).unwrap_err();
+    assert!(e.to_string().contains("source_xyz"), "{e}");
+    let zero = AudioConfig {
+        cache_bytes: 0,
+        ..AudioConfig::default()
+    };
+    let e = Engine::new(&zero, 1, bank()).unwrap_err();
+    assert!(e.to_string().contains("audio.cache_bytes"), "{e}");
+    let mut b = (*bank()).clone();
+    b.clips[5] = f32::NAN;
+    assert!(Engine::new(&cfg, 1, Arc::new(b))
+        .unwrap_err()
+        .to_string()
+        .contains("clips"));
+    let short = ClipBank {
+        clips: vec![0.0; 800],
+        clip_len: 800,
+        class_of_clip: vec![0],
+        num_classes: 1,
+        sample_rate: 16000,
+    };
+    let e = Engine::new(&cfg, 1, Arc::new(short)).unwrap_err();
+    assert!(e.to_string().contains("clip_len"), "{e}");
+}
