@@ -112,6 +112,30 @@ pub fn render_rir(
     out
 }
 
+type Tables = (Arc<BandKernels>, Arc<TailNoise>);
+static TABLES: OnceLock<Mutex<Vec<((u32, usize, u64), Tables)>>> = OnceLock::new();
+
+/// Band kernels and tail noise for a config, built once per (rate, RIR length, seed) in the
+/// process (they are pure functions of those).
+fn shared_tables(cfg: &AudioConfig) -> Result<Tables> {
+    let key = (cfg.sample_rate, cfg.rir_len(), cfg.seed);
+    let reg = TABLES.get_or_init(|| Mutex::new(Vec::new()));
+    let mut reg = reg.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some((_, t)) = reg.iter().find(|(k, _)| *k == key) {
+        return Ok(t.clone());
+    }
+    let fs = f64::from(cfg.sample_rate);
+    let t = (
+        Arc::new(BandKernels::new(fs)),
+        Arc::new(TailNoise::new(2 * cfg.rir_len(), fs, cfg.seed)?),
+    );
+    if reg.len() >= 8 {
+        reg.remove(0);
+    }
+    reg.push((key, t.clone()));
+    Ok(t)
+}
+
 fn pair_offset(source: P3, receiver: P3, span: usize) -> usize {
     let mut h = 0x1234_5678u64;
     for v in source.iter().chain(receiver.iter()) {
@@ -140,8 +164,7 @@ pub fn rir_points(
             ));
         }
     }
-    let kernels = BandKernels::new(f64::from(cfg.sample_rate));
-    let noise = TailNoise::new(2 * cfg.rir_len(), f64::from(cfg.sample_rate), cfg.seed)?;
+    let (kernels, noise) = shared_tables(cfg)?;
     let tr = SourceTrace::new(&sa, cfg, source);
     let arr = tr.arrivals(&sa, receiver);
     Ok(render_rir(
@@ -247,8 +270,8 @@ pub struct RirRequest {
 /// The acoustic engine of a batch: shared (Arc) by its audio sensors and all workers.
 pub struct Engine {
     pub cfg: AudioConfig,
-    kernels: BandKernels,
-    noise: TailNoise,
+    kernels: Arc<BandKernels>,
+    noise: Arc<TailNoise>,
     pub plans: Plans,
     scenes: Vec<OnceLock<SceneAcoustics>>,
     cache: LruCache<Key, Value>,
@@ -294,11 +317,11 @@ impl Engine {
                 ));
             }
         }
-        let fs = f64::from(cfg.sample_rate);
+        let (kernels, noise) = shared_tables(cfg)?;
         Ok(Engine {
             cfg: cfg.clone(),
-            kernels: BandKernels::new(fs),
-            noise: TailNoise::new(2 * cfg.rir_len(), fs, cfg.seed)?,
+            kernels,
+            noise,
             plans: Plans::new(WAVE_LEN, cfg.rir_len()),
             scenes: (0..num_scenes).map(|_| OnceLock::new()).collect(),
             cache: LruCache::new(cfg.cache_bytes),

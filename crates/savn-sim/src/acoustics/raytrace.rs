@@ -113,16 +113,104 @@ impl ReceiverGrid {
     }
 }
 
-/// First surface hit by the ray o + t d (t > 0): (t, unit normal facing the ray, material).
-fn first_hit(g: &Geometry, o: P3, d: P3) -> Option<(f64, P3, usize)> {
-    let mut best: Option<(f64, P3, usize)> = None;
+/// A uniform plan grid over the surfaces (panels and boxes) for ray queries.
+struct Accel {
+    origin: [f64; 2],
+    cell: f64,
+    cols: usize,
+    rows: usize,
+    /// Item ids per cell: `i < panels` is panel i, otherwise box `i - panels`.
+    cells: Vec<Vec<u32>>,
+    panels: usize,
+}
+
+impl Accel {
+    fn new(g: &Geometry) -> Accel {
+        let mut lo = [f64::INFINITY; 2];
+        let mut hi = [f64::NEG_INFINITY; 2];
+        let mut grow = |p: [f64; 2]| {
+            for k in 0..2 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        };
+        for (rmin, rmax, _) in &g.rooms {
+            grow(*rmin);
+            grow(*rmax);
+        }
+        for w in &g.panels {
+            grow(w.a);
+            grow(w.b);
+        }
+        let cell = 1.0;
+        lo = [lo[0] - 0.5, lo[1] - 0.5];
+        hi = [hi[0] + 0.5, hi[1] + 0.5];
+        let cols = ((hi[0] - lo[0]) / cell).ceil().max(1.0) as usize;
+        let rows = ((hi[1] - lo[1]) / cell).ceil().max(1.0) as usize;
+        let mut cells = vec![Vec::new(); cols * rows];
+        let cidx = |x: f64, y: f64| -> (usize, usize) {
+            (
+                (((x - lo[0]) / cell).floor().max(0.0) as usize).min(cols - 1),
+                (((y - lo[1]) / cell).floor().max(0.0) as usize).min(rows - 1),
+            )
+        };
+        let add_box = |min: [f64; 2], max: [f64; 2], id: u32, cells: &mut Vec<Vec<u32>>| {
+            let (c0, r0) = cidx(min[0] - 1e-6, min[1] - 1e-6);
+            let (c1, r1) = cidx(max[0] + 1e-6, max[1] + 1e-6);
+            for r in r0..=r1 {
+                for c in c0..=c1 {
+                    cells[r * cols + c].push(id);
+                }
+            }
+        };
+        // Panels: conservatively, every cell of the segment's bounding box that the segment
+        // passes within half a diagonal of.
+        for (i, w) in g.panels.iter().enumerate() {
+            let (c0, r0) = cidx(w.a[0].min(w.b[0]) - 1e-6, w.a[1].min(w.b[1]) - 1e-6);
+            let (c1, r1) = cidx(w.a[0].max(w.b[0]) + 1e-6, w.a[1].max(w.b[1]) + 1e-6);
+            for r in r0..=r1 {
+                for c in c0..=c1 {
+                    let centre = [
+                        lo[0] + (c as f64 + 0.5) * cell,
+                        lo[1] + (r as f64 + 0.5) * cell,
+                    ];
+                    if geom::point_segment_dist(centre, w.a, w.b) <= cell * 0.7072 {
+                        cells[r * cols + c].push(i as u32);
+                    }
+                }
+            }
+        }
+        let np = g.panels.len();
+        for (b, bx) in g.boxes.iter().enumerate() {
+            add_box(bx.min, bx.max, (np + b) as u32, &mut cells);
+        }
+        Accel {
+            origin: lo,
+            cell,
+            cols,
+            rows,
+            cells,
+            panels: np,
+        }
+    }
+}
+
+/// Tests one item against the ray; updates `best`.
+#[inline]
+fn test_item(
+    g: &Geometry,
+    acc: &Accel,
+    id: u32,
+    o: P3,
+    d: P3,
+    best: &mut Option<(f64, P3, usize)>,
+) {
     let mut take = |t: f64, n: P3, m: usize| {
         if t > 1e-9 && best.is_none_or(|b| t < b.0) {
-            best = Some((t, n, m));
+            *best = Some((t, n, m));
         }
     };
     let dp = xy(d);
-    let planar = geom::norm(dp) > 1e-12;
     let face_normal = |a: [f64; 2], b: [f64; 2]| {
         let s = geom::sub(b, a);
         let l = geom::norm(s);
@@ -132,51 +220,104 @@ fn first_hit(g: &Geometry, o: P3, d: P3) -> Option<(f64, P3, usize)> {
         }
         n
     };
-    if planar {
-        for w in &g.panels {
-            if let Some((t, _)) = geom::ray_segment(xy(o), dp, w.a, w.b) {
-                let z = o[2] + t * d[2];
-                if z >= w.z0 && z <= w.z1 {
-                    take(t, face_normal(w.a, w.b), w.material);
-                }
+    let id = id as usize;
+    if id < acc.panels {
+        let w = &g.panels[id];
+        if let Some((t, _)) = geom::ray_segment(xy(o), dp, w.a, w.b) {
+            let z = o[2] + t * d[2];
+            if z >= w.z0 && z <= w.z1 {
+                take(t, face_normal(w.a, w.b), w.material);
+            }
+        }
+        return;
+    }
+    let b = &g.boxes[id - acc.panels];
+    for (a, c) in geom::rect_edges(b.min, b.max) {
+        if let Some((t, _)) = geom::ray_segment(xy(o), dp, a, c) {
+            let z = o[2] + t * d[2];
+            if (0.0..=b.height).contains(&z) {
+                take(t, face_normal(a, c), b.material);
             }
         }
     }
-    for b in &g.boxes {
-        if planar {
-            for (a, c) in geom::rect_edges(b.min, b.max) {
-                if let Some((t, _)) = geom::ray_segment(xy(o), dp, a, c) {
-                    let z = o[2] + t * d[2];
-                    if (0.0..=b.height).contains(&z) {
-                        take(t, face_normal(a, c), b.material);
-                    }
-                }
-            }
-        }
-        if d[2] < 0.0 && o[2] > b.height {
-            let t = (b.height - o[2]) / d[2];
-            let p = [o[0] + t * d[0], o[1] + t * d[1]];
-            if geom::point_in_rect(p, b.min, b.max) {
-                take(t, [0.0, 0.0, 1.0], b.material);
-            }
+    if d[2] < 0.0 && o[2] > b.height {
+        let t = (b.height - o[2]) / d[2];
+        let p = [o[0] + t * d[0], o[1] + t * d[1]];
+        if geom::point_in_rect(p, b.min, b.max) {
+            take(t, [0.0, 0.0, 1.0], b.material);
         }
     }
+}
+
+/// First surface hit by the ray o + t d (t > 0): (t, unit normal facing the ray, material;
+/// `usize::MAX` when the ray leaves the scene through a missing floor).
+fn first_hit(g: &Geometry, acc: &Accel, o: P3, d: P3) -> Option<(f64, P3, usize)> {
+    let mut best: Option<(f64, P3, usize)> = None;
+    // Floor and ceiling bound the plan traversal.
     if d[2] < 0.0 {
         let t = -o[2] / d[2];
         let p = [o[0] + t * d[0], o[1] + t * d[1]];
-        // Outside every room the floor is missing: the ray leaves the scene.
-        match g.floor_material(p) {
-            Some(m) => take(t, [0.0, 0.0, 1.0], m),
-            None => take(t, [0.0, 0.0, 1.0], usize::MAX),
-        }
+        best = Some((
+            t,
+            [0.0, 0.0, 1.0],
+            g.floor_material(p).unwrap_or(usize::MAX),
+        ));
     } else if d[2] > 0.0 {
-        take(
+        best = Some((
             (g.ceiling - o[2]) / d[2],
             [0.0, 0.0, -1.0],
             g.ceiling_material,
-        );
+        ));
     }
-    best
+    // Amanatides-Woo traversal of the plan grid.
+    let fx = (o[0] - acc.origin[0]) / acc.cell;
+    let fy = (o[1] - acc.origin[1]) / acc.cell;
+    if fx < 0.0 || fy < 0.0 || fx >= acc.cols as f64 || fy >= acc.rows as f64 {
+        return best;
+    }
+    let (mut cx, mut cy) = (fx as i64, fy as i64);
+    let step = |v: f64| if v > 0.0 { 1i64 } else { -1 };
+    let (sx, sy) = (step(d[0]), step(d[1]));
+    let inf = f64::INFINITY;
+    let tdx = if d[0].abs() > 1e-15 {
+        acc.cell / d[0].abs()
+    } else {
+        inf
+    };
+    let tdy = if d[1].abs() > 1e-15 {
+        acc.cell / d[1].abs()
+    } else {
+        inf
+    };
+    let next = |f: f64, c: i64, s: i64, dv: f64| -> f64 {
+        if dv.abs() <= 1e-15 {
+            inf
+        } else {
+            let edge = if s > 0 { (c + 1) as f64 } else { c as f64 };
+            (edge - f) * acc.cell / dv
+        }
+    };
+    let mut tx = next(fx, cx, sx, d[0]);
+    let mut ty = next(fy, cy, sy, d[1]);
+    loop {
+        for &id in &acc.cells[cy as usize * acc.cols + cx as usize] {
+            test_item(g, acc, id, o, d, &mut best);
+        }
+        let t_exit = tx.min(ty);
+        if best.is_some_and(|b| b.0 <= t_exit) || t_exit == inf {
+            return best;
+        }
+        if tx < ty {
+            cx += sx;
+            tx += tdx;
+        } else {
+            cy += sy;
+            ty += tdy;
+        }
+        if cx < 0 || cy < 0 || cx >= acc.cols as i64 || cy >= acc.rows as i64 {
+            return best;
+        }
+    }
 }
 
 fn random_unit(rng: &mut impl Rng) -> P3 {
@@ -210,6 +351,7 @@ pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> His
         };
     }
     let grid = ReceiverGrid::new(receivers, p.radius.max(0.25));
+    let accel = Accel::new(g);
     let r = p.radius;
     let r2 = r * r;
     let k_est = 3.0 / (r * r * r);
@@ -232,7 +374,7 @@ pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> His
         let mut order = 0u32;
         let mut scattered = false;
         while travelled < max_len {
-            let Some((t, n, mat)) = first_hit(g, o, d) else {
+            let Some((t, n, mat)) = first_hit(g, &accel, o, d) else {
                 break;
             };
             let seg = t.min(max_len - travelled);
@@ -275,7 +417,8 @@ pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> His
             for k in 0..NUM_BANDS {
                 energy[k] *= 1.0 - a[k];
             }
-            if energy.iter().all(|&e| e < e0 * 1e-9) {
+            // Below -80 dB in every band the ray no longer matters.
+            if energy.iter().all(|&e| e < e0 * 1e-8) {
                 break;
             }
             let s_mean = s.iter().sum::<f64>() / NUM_BANDS as f64;
@@ -319,6 +462,56 @@ mod tests {
             record_from,
             seed: 1,
         }
+    }
+
+    #[test]
+    fn grid_traversal_finds_the_same_first_hit_as_brute_force() {
+        use crate::scene::generate::{generate, LayoutKind};
+        let s = generate(LayoutKind::Apartment, 2, "a").unwrap();
+        let g = Geometry::new(&s);
+        let acc = Accel::new(&g);
+        let n_items = (acc.panels + g.boxes.len()) as u32;
+        let (lo, hi) = s.bounds();
+        let mut rng = rng_from(&[7]);
+        let mut hits = 0;
+        for _ in 0..3000 {
+            let o = [
+                rng.random_range(lo[0]..hi[0]),
+                rng.random_range(lo[1]..hi[1]),
+                rng.random_range(0.1..s.ceiling_height - 0.1),
+            ];
+            let d = random_unit(&mut rng);
+            let fast = first_hit(&g, &acc, o, d);
+            let mut slow = None;
+            if d[2] < 0.0 {
+                let t = -o[2] / d[2];
+                let p = [o[0] + t * d[0], o[1] + t * d[1]];
+                slow = Some((
+                    t,
+                    [0.0, 0.0, 1.0],
+                    g.floor_material(p).unwrap_or(usize::MAX),
+                ));
+            } else if d[2] > 0.0 {
+                slow = Some((
+                    (g.ceiling - o[2]) / d[2],
+                    [0.0, 0.0, -1.0],
+                    g.ceiling_material,
+                ));
+            }
+            for id in 0..n_items {
+                test_item(&g, &acc, id, o, d, &mut slow);
+            }
+            let (f, sl) = (fast.unwrap(), slow.unwrap());
+            assert!(
+                (f.0 - sl.0).abs() < 1e-9,
+                "{o:?} {d:?}: {} vs {}",
+                f.0,
+                sl.0
+            );
+            assert_eq!(f.2, sl.2);
+            hits += 1;
+        }
+        assert_eq!(hits, 3000);
     }
 
     #[test]
