@@ -113,7 +113,8 @@ pub fn render_rir(
 }
 
 type Tables = (Arc<BandKernels>, Arc<TailNoise>);
-static TABLES: OnceLock<Mutex<Vec<((u32, usize, u64), Tables)>>> = OnceLock::new();
+type TableKey = (u32, usize, u64);
+static TABLES: OnceLock<Mutex<Vec<(TableKey, Tables)>>> = OnceLock::new();
 
 /// Band kernels and tail noise for a config, built once per (rate, RIR length, seed) in the
 /// process (they are pure functions of those).
@@ -535,13 +536,13 @@ impl Engine {
             for ear in 0..2 {
                 let re = &r[ear * nb..(ear + 1) * nb];
                 for ((a, &x), &y) in s.acc[ear].iter_mut().zip(c.iter()).zip(re) {
-                    *a += x * y * w;
+                    *a += x * y;
                 }
             }
         }
         let (l, r) = wave.split_at_mut(WAVE_LEN);
-        self.plans.inverse_into(0, l, s)?;
-        self.plans.inverse_into(1, r, s)?;
+        self.plans.inverse_scaled(0, l, w, s)?;
+        self.plans.inverse_scaled(1, r, w, s)?;
         Ok(())
     }
 }

@@ -125,7 +125,7 @@ impl Plans {
             frame: self.stft.make_input_vec(),
             frame_spec: self.stft.make_output_vec(),
             stft_scratch: self.stft.make_scratch_vec(),
-            mag: vec![0.0; N_BINS * N_FRAMES],
+            mag: vec![0.0; SPEC_LEN],
         }
     }
 
@@ -141,6 +141,17 @@ impl Plans {
 
     /// Inverse of `s.acc[ch]` (clobbered) into the first `out.len()` samples of the signal.
     pub fn inverse_into(&self, ch: usize, out: &mut [f32], s: &mut DspScratch) -> Result<()> {
+        self.inverse_scaled(ch, out, 1.0, s)
+    }
+
+    /// As [`Plans::inverse_into`], with the output multiplied by `gain`.
+    pub fn inverse_scaled(
+        &self,
+        ch: usize,
+        out: &mut [f32],
+        gain: f32,
+        s: &mut DspScratch,
+    ) -> Result<()> {
         let acc = &mut s.acc[ch];
         acc[0].im = 0.0;
         if let Some(last) = acc.last_mut() {
@@ -149,7 +160,7 @@ impl Plans {
         self.c2r
             .process_with_scratch(acc, &mut s.time, &mut s.inv_scratch)
             .map_err(fft_err)?;
-        let scale = 1.0 / self.conv_len as f32;
+        let scale = gain / self.conv_len as f32;
         for (o, &v) in out.iter_mut().zip(s.time.iter()) {
             *o = v * scale;
         }
@@ -172,6 +183,9 @@ impl Plans {
             s.padded[half + n + i] = wave[n - 2 - i];
         }
         s.padded[half..half + n].copy_from_slice(wave);
+        // Pool while framing: acc[i][j] sums |X_k(t)| over k in 4i..4i+4, t in 4j..4j+4.
+        s.mag.fill(0.0);
+        let mut row = [0f32; N_BINS];
         for t in 0..N_FRAMES {
             let src = &s.padded[t * HOP..t * HOP + N_FFT];
             for ((f, &x), &w) in s.frame.iter_mut().zip(src).zip(&self.window) {
@@ -180,21 +194,17 @@ impl Plans {
             self.stft
                 .process_with_scratch(&mut s.frame, &mut s.frame_spec, &mut s.stft_scratch)
                 .map_err(fft_err)?;
-            for (k, c) in s.frame_spec.iter().enumerate() {
-                s.mag[k * N_FRAMES + t] = (c.re * c.re + c.im * c.im).sqrt();
+            for (m, c) in row.iter_mut().zip(s.frame_spec.iter()) {
+                *m = (c.re * c.re + c.im * c.im).sqrt();
+            }
+            let j = t / POOL;
+            for (i, chunk) in row.chunks(POOL).enumerate() {
+                s.mag[i * SPEC_T + j] += chunk.iter().sum::<f32>();
             }
         }
-        for i in 0..SPEC_F {
-            for j in 0..SPEC_T {
-                let mut acc = 0f32;
-                for k in i * POOL..((i + 1) * POOL).min(N_BINS) {
-                    let row = &s.mag[k * N_FRAMES..(k + 1) * N_FRAMES];
-                    for &v in &row[j * POOL..((j + 1) * POOL).min(N_FRAMES)] {
-                        acc += v;
-                    }
-                }
-                out[i * SPEC_T + j] = (acc / (POOL * POOL) as f32).ln_1p();
-            }
+        let norm = 1.0 / (POOL * POOL) as f32;
+        for (o, &v) in out.iter_mut().zip(s.mag.iter()) {
+            *o = (v * norm).ln_1p();
         }
         Ok(())
     }
