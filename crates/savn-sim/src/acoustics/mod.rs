@@ -72,7 +72,7 @@ impl Default for AudioConfig {
             sample_rate: 16000,
             rir_seconds: 0.5,
             ism_order: 3,
-            rays: 4000,
+            rays: 2000,
             receiver_radius: 0.5,
             hist_bin: 0.004,
             ear_height: 1.5,

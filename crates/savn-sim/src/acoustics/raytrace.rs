@@ -12,6 +12,7 @@
 //! of an arrival of amplitude 1 / d): histograms are in squared-sample units of the RIR.
 
 use rand::Rng;
+use rayon::prelude::*;
 
 use crate::scene::geom;
 use crate::scene::NUM_BANDS;
@@ -19,6 +20,9 @@ use crate::util::rng_from;
 
 use super::paths::{xy, Geometry, P3};
 use super::{AIR_DB_PER_M, SPEED_OF_SOUND};
+
+/// Rays are traced in this many interleaved chunks (in parallel when threads are free).
+const CHUNKS: u32 = 8;
 
 /// Ray tracing parameters.
 #[derive(Clone, Copy, Debug)]
@@ -90,22 +94,41 @@ impl ReceiverGrid {
         }
     }
 
-    /// Calls `f` for every receiver whose cell meets the plan box [lo, hi].
-    fn for_each_in(&self, lo: [f64; 2], hi: [f64; 2], mut f: impl FnMut(u32)) {
-        let cx = |x: f64| ((x - self.origin[0]) / self.cell).floor();
+    /// Calls `f` for every receiver in a cell within `r` of the plan segment a-b (a superset of
+    /// the receivers whose sphere the segment can cross), row by row.
+    fn for_each_near(&self, a: [f64; 2], b: [f64; 2], r: f64, mut f: impl FnMut(u32)) {
         let cy = |y: f64| ((y - self.origin[1]) / self.cell).floor();
-        let c0 = cx(lo[0]).max(0.0) as usize;
-        let r0 = cy(lo[1]).max(0.0) as usize;
-        let c1 = cx(hi[0]);
-        let r1 = cy(hi[1]);
-        if c1 < 0.0 || r1 < 0.0 {
+        let y_lo = a[1].min(b[1]) - r;
+        let y_hi = a[1].max(b[1]) + r;
+        let r0 = cy(y_lo).max(0.0);
+        let r1 = cy(y_hi).min(self.rows as f64 - 1.0);
+        if r1 < r0 {
             return;
         }
-        let c1 = (c1 as usize).min(self.cols - 1);
-        let r1 = (r1 as usize).min(self.rows - 1);
-        for r in r0..=r1 {
-            for c in c0..=c1 {
-                for &i in &self.cells[r * self.cols + c] {
+        let dy = b[1] - a[1];
+        for row in r0 as usize..=r1 as usize {
+            // Part of the segment whose y lies in this row's band widened by r.
+            let band_lo = self.origin[1] + row as f64 * self.cell - r;
+            let band_hi = band_lo + self.cell + 2.0 * r;
+            let (t0, t1) = if dy.abs() < 1e-12 {
+                (0.0, 1.0)
+            } else {
+                let (u, v) = ((band_lo - a[1]) / dy, (band_hi - a[1]) / dy);
+                (u.min(v).max(0.0), u.max(v).min(1.0))
+            };
+            if t1 < t0 {
+                continue;
+            }
+            let xa = a[0] + t0 * (b[0] - a[0]);
+            let xb = a[0] + t1 * (b[0] - a[0]);
+            let cx = |x: f64| ((x - self.origin[0]) / self.cell).floor();
+            let c0 = cx(xa.min(xb) - r).max(0.0);
+            let c1 = cx(xa.max(xb) + r).min(self.cols as f64 - 1.0);
+            if c1 < c0 {
+                continue;
+            }
+            for c in c0 as usize..=c1 as usize {
+                for &i in &self.cells[row * self.cols + c] {
                     f(i);
                 }
             }
@@ -122,6 +145,9 @@ struct Accel {
     /// Item ids per cell: `i < panels` is panel i, otherwise box `i - panels`.
     cells: Vec<Vec<u32>>,
     panels: usize,
+    /// Total items; few enough (`small`) and testing them all beats the traversal.
+    items: u32,
+    small: bool,
 }
 
 impl Accel {
@@ -191,6 +217,8 @@ impl Accel {
             rows,
             cells,
             panels: np,
+            items: (np + g.boxes.len()) as u32,
+            small: np + g.boxes.len() <= 12,
         }
     }
 }
@@ -268,6 +296,12 @@ fn first_hit(g: &Geometry, acc: &Accel, o: P3, d: P3) -> Option<(f64, P3, usize)
             [0.0, 0.0, -1.0],
             g.ceiling_material,
         ));
+    }
+    if acc.small {
+        for id in 0..acc.items {
+            test_item(g, acc, id, o, d, &mut best);
+        }
+        return best;
     }
     // Amanatides-Woo traversal of the plan grid.
     let fx = (o[0] - acc.origin[0]) / acc.cell;
@@ -357,88 +391,109 @@ pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> His
     let k_est = 3.0 / (r * r * r);
     let max_len = p.max_time * SPEED_OF_SOUND;
     let e0 = 1.0 / f64::from(p.rays);
-    // Energy attenuation of air per metre, per band (natural log units).
-    let air: [f64; NUM_BANDS] =
-        std::array::from_fn(|b| AIR_DB_PER_M[b] * std::f64::consts::LN_10 / 10.0);
+    // Air absorption (energy) at each bin's centre time, per band, times the estimator constant.
+    let air: Vec<[f64; NUM_BANDS]> = (0..bins)
+        .map(|i| {
+            let dist = (i as f64 + 0.5) * p.bin_s * SPEED_OF_SOUND;
+            std::array::from_fn(|b| {
+                k_est * (-AIR_DB_PER_M[b] * std::f64::consts::LN_10 / 10.0 * dist).exp()
+            })
+        })
+        .collect();
     let key = [
         source[0].to_bits(),
         source[1].to_bits(),
         source[2].to_bits(),
     ];
-    for ray in 0..p.rays {
-        let mut rng = rng_from(&[p.seed, 0xACu64, key[0], key[1], key[2], u64::from(ray)]);
-        let mut o = source;
-        let mut d = random_unit(&mut rng);
-        let mut energy = [e0; NUM_BANDS];
-        let mut travelled = 0.0;
-        let mut order = 0u32;
-        let mut scattered = false;
-        while travelled < max_len {
-            let Some((t, n, mat)) = first_hit(g, &accel, o, d) else {
-                break;
-            };
-            let seg = t.min(max_len - travelled);
-            if scattered || order >= p.record_from {
-                let q = [o[0] + seg * d[0], o[1] + seg * d[1], o[2] + seg * d[2]];
-                let lo = [o[0].min(q[0]) - r, o[1].min(q[1]) - r];
-                let hi = [o[0].max(q[0]) + r, o[1].max(q[1]) + r];
-                grid.for_each_in(lo, hi, |i| {
-                    let c = receivers[i as usize];
-                    let w = [c[0] - o[0], c[1] - o[1], c[2] - o[2]];
-                    let tc = w[0] * d[0] + w[1] * d[1] + w[2] * d[2];
-                    let dd = w[0] * w[0] + w[1] * w[1] + w[2] * w[2] - tc * tc;
-                    if dd >= r2 {
-                        return;
-                    }
-                    let half = (r2 - dd).sqrt();
-                    let (a, b) = ((tc - half).max(0.0), (tc + half).min(seg));
-                    if b <= a {
-                        return;
-                    }
-                    let at = travelled + 0.5 * (a + b);
-                    let bin = (at / SPEED_OF_SOUND / p.bin_s) as usize;
-                    if bin >= bins {
-                        return;
-                    }
-                    let base = ((i as usize) * bins + bin) * NUM_BANDS;
-                    let l = b - a;
-                    for k in 0..NUM_BANDS {
-                        data[base + k] += (energy[k] * k_est * l * (-air[k] * at).exp()) as f32;
-                    }
-                });
-            }
-            if seg < t || mat == usize::MAX {
-                break;
-            }
-            travelled += t;
-            let hit = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
-            let a = &g.absorption[mat];
-            let s = &g.scattering[mat];
-            for k in 0..NUM_BANDS {
-                energy[k] *= 1.0 - a[k];
-            }
-            // Below -80 dB in every band the ray no longer matters.
-            if energy.iter().all(|&e| e < e0 * 1e-8) {
-                break;
-            }
-            let s_mean = s.iter().sum::<f64>() / NUM_BANDS as f64;
-            if s_mean > 0.0 && rng.random::<f64>() < s_mean {
-                d = lambert(&mut rng, n);
-                scattered = true;
-            } else {
-                let dn = d[0] * n[0] + d[1] * n[1] + d[2] * n[2];
-                d = [
-                    d[0] - 2.0 * dn * n[0],
-                    d[1] - 2.0 * dn * n[1],
-                    d[2] - 2.0 * dn * n[2],
+    let trace_chunk = |chunk: u32, data: &mut [f32]| {
+        for ray in (chunk..p.rays).step_by(CHUNKS as usize) {
+            let mut rng = rng_from(&[p.seed, 0xACu64, key[0], key[1], key[2], u64::from(ray)]);
+            let mut o = source;
+            let mut d = random_unit(&mut rng);
+            let mut energy = [e0; NUM_BANDS];
+            let mut travelled = 0.0;
+            let mut order = 0u32;
+            let mut scattered = false;
+            while travelled < max_len {
+                let Some((t, n, mat)) = first_hit(g, &accel, o, d) else {
+                    break;
+                };
+                let seg = t.min(max_len - travelled);
+                if scattered || order >= p.record_from {
+                    let q = [o[0] + seg * d[0], o[1] + seg * d[1], o[2] + seg * d[2]];
+                    grid.for_each_near(xy(o), xy(q), r, |i| {
+                        let c = receivers[i as usize];
+                        let w = [c[0] - o[0], c[1] - o[1], c[2] - o[2]];
+                        let tc = w[0] * d[0] + w[1] * d[1] + w[2] * d[2];
+                        let dd = w[0] * w[0] + w[1] * w[1] + w[2] * w[2] - tc * tc;
+                        if dd >= r2 {
+                            return;
+                        }
+                        let half = (r2 - dd).sqrt();
+                        let (a, b) = ((tc - half).max(0.0), (tc + half).min(seg));
+                        if b <= a {
+                            return;
+                        }
+                        let at = travelled + 0.5 * (a + b);
+                        let bin = (at / SPEED_OF_SOUND / p.bin_s) as usize;
+                        if bin >= bins {
+                            return;
+                        }
+                        let base = ((i as usize) * bins + bin) * NUM_BANDS;
+                        let l = b - a;
+                        let a = &air[bin];
+                        for k in 0..NUM_BANDS {
+                            data[base + k] += (energy[k] * l * a[k]) as f32;
+                        }
+                    });
+                }
+                if seg < t || mat == usize::MAX {
+                    break;
+                }
+                travelled += t;
+                let hit = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+                let a = &g.absorption[mat];
+                let s = &g.scattering[mat];
+                for k in 0..NUM_BANDS {
+                    energy[k] *= 1.0 - a[k];
+                }
+                // Below -70 dB in every band the ray no longer matters.
+                if energy.iter().all(|&e| e < e0 * 1e-7) {
+                    break;
+                }
+                let s_mean = s.iter().sum::<f64>() / NUM_BANDS as f64;
+                if s_mean > 0.0 && rng.random::<f64>() < s_mean {
+                    d = lambert(&mut rng, n);
+                    scattered = true;
+                } else {
+                    let dn = d[0] * n[0] + d[1] * n[1] + d[2] * n[2];
+                    d = [
+                        d[0] - 2.0 * dn * n[0],
+                        d[1] - 2.0 * dn * n[1],
+                        d[2] - 2.0 * dn * n[2],
+                    ];
+                }
+                order += 1;
+                o = [
+                    hit[0] + 1e-7 * n[0],
+                    hit[1] + 1e-7 * n[1],
+                    hit[2] + 1e-7 * n[2],
                 ];
             }
-            order += 1;
-            o = [
-                hit[0] + 1e-7 * n[0],
-                hit[1] + 1e-7 * n[1],
-                hit[2] + 1e-7 * n[2],
-            ];
+        }
+    };
+    // Fixed chunks (independent of the thread count), summed in chunk order: deterministic.
+    let parts: Vec<Vec<f32>> = (0..CHUNKS)
+        .into_par_iter()
+        .map(|c| {
+            let mut d = vec![0f32; data.len()];
+            trace_chunk(c, &mut d);
+            d
+        })
+        .collect();
+    for part in &parts {
+        for (a, b) in data.iter_mut().zip(part) {
+            *a += b;
         }
     }
     Histograms {
