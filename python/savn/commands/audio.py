@@ -9,6 +9,8 @@ import json
 import os
 import platform
 import resource
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -55,8 +57,8 @@ def register(groups) -> None:
         "(b) a numpy/scipy reference of the same work, (c) a full-tail shoebox RIR against "
         "pyroomacoustics' hybrid ISM(3) + ray tracing. Prints a table, writes JSON.",
     )
-    p.add_argument("--poses", type=int, default=64, help="distinct poses per batch")
-    p.add_argument("--iters", type=int, default=10, help="timed batches per configuration")
+    p.add_argument("--poses", type=int, default=32, help="distinct poses per batch")
+    p.add_argument("--iters", type=int, default=20, help="timed batches per configuration")
     p.add_argument("--ref-steps", type=int, default=20, help="steps timed for the numpy reference")
     p.add_argument("--no-pra", action="store_true", help="skip the pyroomacoustics comparison")
     p.add_argument("--out", default="runs/bench/audio.json", help="JSON results")
@@ -147,10 +149,14 @@ def synthetic_clips() -> np.ndarray:
 
 
 def _lag_ms(left, right) -> float:
+    """Lag of the right ear behind the left (ms) by GCC-PHAT cross-correlation, which weights
+    all frequencies equally and so locks onto the first (direct or diffracted) arrival rather
+    than onto the reverberation."""
     n = len(left)
-    xc = np.fft.irfft(np.fft.rfft(right, 2 * n) * np.conj(np.fft.rfft(left, 2 * n)))
+    x = np.fft.rfft(right, 2 * n) * np.conj(np.fft.rfft(left, 2 * n))
+    xc = np.fft.irfft(x / np.maximum(np.abs(x), 1e-12))
     xc = np.concatenate([xc[-n:], xc[:n]])
-    lim = 32  # |ITD| < 2 ms
+    lim = 12  # a head of 8.75 cm gives |ITD| <= 0.66 ms (10.5 samples)
     k = int(np.argmax(xc[n - lim : n + lim])) + n - lim
     return (k - n) / FS * 1000.0
 
@@ -179,7 +185,7 @@ def cmd_listen(args) -> int:
     path = [start]
     while path[-1] != target and len(path) < args.steps:
         path.append(min(nbrs[path[-1]], key=lambda j: geo[j]))
-    clips = synthetic_clips()
+    clips = synthetic_clips()[::-1].copy()  # target: noise bursts (clear onsets); distractor: tone
     srcs = np.array([[*pos[target], 1.5], [*pos[distractor], 1.5]])
     out, rows = [], []
     heading = 0.0
@@ -193,7 +199,17 @@ def cmd_listen(args) -> int:
         az = np.degrees(np.arctan2(-rel[0], rel[1]) - heading)
         az = (az + 180) % 360 - 180
         lvl = 10 * np.log10(np.mean(w[0] ** 2) / max(np.mean(w[1] ** 2), 1e-20))
-        rows.append((i, node, np.degrees(heading), az, _lag_ms(w[0], w[1]), lvl))
+        # The target alone: ITD of its first 10 ms after the onset (precedence), against
+        # Woodworth's ITD for the straight line to it (they differ when it is heard via a door).
+        tw = acoustics.mix(sc, srcs[:1], clips[:1], (*pos[node], 1.5), heading)
+        env = np.abs(tw).max(axis=0)
+        on = int(np.argmax(env > 0.2 * env.max()))
+        win = slice(max(on - 32, 0), on + 128)
+        lat = np.arcsin(np.clip(np.sin(np.radians(az)), -1, 1))
+        woodworth = 0.0875 / 343.0 * (abs(lat) + np.sin(abs(lat))) * np.sign(lat) * 1000
+        rows.append(
+            (i, node, np.degrees(heading), az, _lag_ms(tw[0, win], tw[1, win]), woodworth, lvl)
+        )
     audio = np.concatenate(out)
     peak = np.abs(audio).max()
     audio = audio / peak * 0.9 if peak > 0 else audio
@@ -201,9 +217,11 @@ def cmd_listen(args) -> int:
     p.parent.mkdir(parents=True, exist_ok=True)
     soundfile.write(p, audio, FS)
     print(f"wrote {p}: {len(path)} steps, {audio.shape[0] / FS:.1f} s stereo at {FS} Hz")
-    print(" step  node  heading  target-az  lag(ms, R after L)  L-R (dB)")
+    print(" step  node  heading  target-az  target ITD ms  line-of-sight ITD ms  mix L-R dB")
     for r in rows:
-        print(f"{r[0]:5d} {r[1]:5d} {r[2]:8.0f} {r[3]:10.0f} {r[4]:19.3f} {r[5]:9.2f}")
+        print(
+            f"{r[0]:5d} {r[1]:5d} {r[2]:8.0f} {r[3]:10.0f} {r[4]:14.3f} {r[5]:21.3f} {r[6]:11.2f}"
+        )
     return 0
 
 
@@ -328,8 +346,27 @@ def _bench_rir(args, results) -> None:
         h = acoustics.rir(room, src, rcv, 0.0, seconds=1.0)
         times.append(time.perf_counter() - t0)
     omni = acoustics.rir(room, src, rcv, 0.0, binaural=False, seconds=1.5)[0]
+    # The same on one core: rays are traced in parallel chunks on rayon's global pool, whose
+    # size is fixed per process, so time it in a child process with RAYON_NUM_THREADS=1.
+    child = (
+        "import time; from savn import acoustics, scene\n"
+        "r = scene.shoebox(6, 5, 3, absorption=0.2); ts = []\n"
+        "for _ in range(3):\n"
+        "    t = time.perf_counter()\n"
+        f"    acoustics.rir(r, {src}, {rcv}, 0.0, seconds=1.0)\n"
+        "    ts.append(time.perf_counter() - t)\n"
+        "print(min(ts))\n"
+    )
+    env = dict(os.environ, RAYON_NUM_THREADS="1")
+    one = float(
+        subprocess.run(
+            [sys.executable, "-c", child], env=env, capture_output=True, text=True, check=True
+        ).stdout.strip()
+    )
+    one_row = {"name": "savn binaural RIR, same, 1 thread", "seconds": one}
+    results["rows"].append(one_row)
     row = {
-        "name": "savn binaural RIR, shoebox 6x5x3, a=0.2, ISM(3) + 4000 rays, 1.0 s",
+        "name": "savn binaural RIR, shoebox 6x5x3, a=0.2, ISM(3) + 2000 rays, 1.0 s, 2 threads",
         "seconds": min(times),
         "rt60_t20": acoustics.rt60(omni),
         "rt60_t30": acoustics.rt60(omni, decay_db=30),
@@ -369,6 +406,7 @@ def _bench_rir(args, results) -> None:
         }
     )
     row["ratio_to_pyroomacoustics"] = min(times) / row["seconds"]
+    one_row["ratio_to_pyroomacoustics"] = min(times) / one
 
 
 def cmd_bench(args) -> int:
@@ -397,7 +435,7 @@ def cmd_bench(args) -> int:
             val = f"{r['seconds'] * 1000:.1f} ms"
         ratio = r.get("ratio_to_numpy", r.get("ratio_to_pyroomacoustics"))
         extra = f"  x{ratio:.1f}" if ratio else ""
-        if "rt60_t20" in r:
+        if r.get("rt60_t20") is not None:
             extra += f"  RT60 T20 {r['rt60_t20']:.3f} s T30 {r['rt60_t30']:.3f} s"
         if "max_abs_diff" in r:
             extra += f"  max |diff| vs savn {r['max_abs_diff']:.1e}"
