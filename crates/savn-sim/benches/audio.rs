@@ -40,7 +40,7 @@ fn bench_audio(c: &mut Criterion) {
     let mut dsp = engine.plans.scratch();
     let mut wave = vec![0f32; 2 * WAVE_LEN];
     let mut spec = vec![0f32; 2 * SPEC_LEN];
-    let mut step = |dsp: &mut _, wave: &mut Vec<f32>, spec: &mut Vec<f32>| {
+    let step = |dsp: &mut _, wave: &mut Vec<f32>, spec: &mut Vec<f32>| {
         engine
             .step_waveform(0, &entry, &sources, 0, 20, 1, Mixture::All, dsp, wave)
             .unwrap();

@@ -457,8 +457,8 @@ pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> His
                 for k in 0..NUM_BANDS {
                     energy[k] *= 1.0 - a[k];
                 }
-                // Below -70 dB in every band the ray no longer matters.
-                if energy.iter().all(|&e| e < e0 * 1e-7) {
+                // Below -60 dB in every band (the usual RIR dynamic range) the ray is dropped.
+                if energy.iter().all(|&e| e < e0 * 1e-6) {
                     break;
                 }
                 let s_mean = s.iter().sum::<f64>() / NUM_BANDS as f64;
