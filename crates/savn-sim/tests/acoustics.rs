@@ -195,3 +195,82 @@ fn bad_input_is_an_error_not_a_panic() {
     let e = Engine::new(&cfg, 1, Arc::new(short)).unwrap_err();
     assert!(e.to_string().contains("clip_len"), "{e}");
 }
+
+#[test]
+fn audio_sensors_are_registered_and_observe() {
+    use savn_sim::episode::Episode;
+    use savn_sim::nav::Pose;
+    use savn_sim::sensors::{build_sensor, Resources, SensorContext, SensorOut, SENSOR_NAMES};
+    use savn_sim::EnvConfig;
+
+    let scene = Scene::shoebox(6.0, 5.0, 3.0, 0.3, 0.1).unwrap();
+    let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
+    let entry = Arc::new(SceneEntry { scene, graph });
+    let res = Resources {
+        scenes: vec![entry.clone()],
+        bank: bank(),
+    };
+    let mut cfg = EnvConfig::default();
+    cfg.audio.rays = 300;
+    let pos = |n: u32| {
+        let p = entry.graph.position(n);
+        [p[0], p[1], 1.5]
+    };
+    let episode = Episode {
+        episode_id: 0,
+        scene_id: "s".into(),
+        start: Pose {
+            node: 0,
+            heading: 0,
+        },
+        sources: vec![
+            Source {
+                node: 3,
+                position: pos(3),
+                class_id: 0,
+                clip_id: 0,
+            },
+            Source {
+                node: 60,
+                position: pos(60),
+                class_id: 1,
+                clip_id: 1,
+            },
+        ],
+        target: 1,
+        geodesic_distance: 0.0,
+        optimal_actions: 0,
+    };
+    let ctx = SensorContext {
+        scene_index: 0,
+        scene: &entry,
+        episode: &episode,
+        pose: Pose {
+            node: 30,
+            heading: 2,
+        },
+        step: 0,
+    };
+    let mut outs = Vec::new();
+    for name in ["audio", "audio_target", "waveform"] {
+        assert!(SENSOR_NAMES.contains(&name));
+        let s = build_sensor(name, &cfg, &res).unwrap();
+        let mut scratch = s.new_scratch();
+        let mut o = vec![f32::NAN; s.spec().len()];
+        s.observe(&ctx, scratch.as_mut(), SensorOut::F32(&mut o))
+            .unwrap();
+        assert!(o.iter().all(|v| v.is_finite()), "{name}");
+        outs.push((s.spec().shape.clone(), o));
+    }
+    assert_eq!(outs[0].0, vec![2, 65, 26]);
+    assert_eq!(outs[2].0, vec![2, WAVE_LEN]);
+    assert!(outs[0].1.iter().all(|&v| v >= 0.0) && outs[0].1.iter().any(|&v| v > 0.0));
+    assert_ne!(outs[0].1, outs[1].1, "target-only differs from the mixture");
+    // An empty bank is an error naming the clips, not a panic.
+    let empty = Resources {
+        scenes: vec![entry.clone()],
+        bank: Arc::new(ClipBank::default()),
+    };
+    let e = build_sensor("audio", &cfg, &empty).err().unwrap();
+    assert!(e.to_string().contains("clips"), "{e}");
+}
