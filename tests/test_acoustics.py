@@ -318,3 +318,37 @@ def test_bad_input_raises_named_errors():
             clip_ids=np.zeros((1, 1), np.uint32),
             target=np.zeros(1, np.uint32),
         )
+
+
+# ---------------------------------------------------------------- commands
+
+
+def _run_audio_command(argv):
+    import argparse
+
+    from savn.commands import audio as cmd
+
+    parser = argparse.ArgumentParser(prog="savn")
+    top = parser.add_subparsers(dest="command")
+    groups = {"top": top}
+    for g in ("viz", "bench", "data", "episodes"):
+        groups[g] = top.add_parser(g).add_subparsers(dest=f"{g}_command")
+    cmd.register(groups)
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+def test_viz_field_and_listen_write_files(tmp_path):
+    import soundfile
+
+    png = tmp_path / "field.png"
+    assert _run_audio_command(["viz", "field", "--rays", "500", "--out", str(png)]) == 0
+    assert png.stat().st_size > 10_000
+    wav = tmp_path / "path.wav"
+    assert _run_audio_command(["listen", "--steps", "3", "--out", str(wav)]) == 0
+    audio, fs = soundfile.read(wav)
+    assert fs == FS and audio.shape == (3 * FS, 2)
+    assert np.abs(audio).max() > 0.1
+    # The two ears differ (binaural), but are the same sound.
+    c = np.corrcoef(audio[:, 0], audio[:, 1])[0, 1]
+    assert 0.1 < c < 0.999

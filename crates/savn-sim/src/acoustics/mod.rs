@@ -13,6 +13,9 @@
 //! - [`cache`]: an LRU under a byte budget for per-source traces and per-pose RIR spectra;
 //! - [`sensor`]: the `audio`, `audio_target` and `waveform` sensors of the batch env.
 //!
+//! Not yet implemented: the optional measured-HRTF path (MIT KEMAR from the `slab` package)
+//! behind a config switch; binaural rendering always uses the spherical-head model.
+//!
 //! Conventions: speed of sound 343 m/s, discrete arrival amplitude 1/r (r in metres, clamped at
 //! [`MIN_DISTANCE`]), energy histograms in the same units (sum of squared samples per bin).
 
