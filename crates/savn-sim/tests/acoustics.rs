@@ -274,3 +274,41 @@ fn audio_sensors_are_registered_and_observe() {
     let e = build_sensor("audio", &cfg, &empty).err().unwrap();
     assert!(e.to_string().contains("clips"), "{e}");
 }
+
+#[test]
+fn sensors_share_an_engine_only_over_the_same_scenes() {
+    use savn_sim::acoustics::engine::Mixture;
+    use savn_sim::acoustics::sensor::{AudioOutput, AudioSensor};
+    use savn_sim::sensors::Resources;
+
+    let mk = |w: f64| {
+        let scene = Scene::shoebox(w, 5.0, 3.0, 0.3, 0.0).unwrap();
+        let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
+        Arc::new(SceneEntry { scene, graph })
+    };
+    let b = bank();
+    let r1 = Resources {
+        scenes: vec![mk(6.0)],
+        bank: b.clone(),
+    };
+    let r2 = Resources {
+        scenes: vec![mk(7.0)],
+        bank: b,
+    };
+    let cfg = AudioConfig {
+        rays: 100,
+        ..AudioConfig::default()
+    };
+    let out = AudioOutput::Spectrogram(Mixture::All);
+    let a = AudioSensor::new("audio", &cfg, &r1, out).unwrap();
+    let t = AudioSensor::new(
+        "audio_target",
+        &cfg,
+        &r1,
+        AudioOutput::Spectrogram(Mixture::Target),
+    )
+    .unwrap();
+    let c = AudioSensor::new("audio", &cfg, &r2, out).unwrap();
+    assert!(Arc::ptr_eq(a.engine(), t.engine()));
+    assert!(!Arc::ptr_eq(a.engine(), c.engine()));
+}

@@ -11,7 +11,7 @@ use crate::episode::Source;
 use crate::error::{Result, SimError};
 use crate::nav::heading_angle;
 use crate::scene::{Scene, NUM_BANDS};
-use crate::sensors::{ClipBank, SceneEntry};
+use crate::sensors::{ClipBank, Resources, SceneEntry};
 use crate::util::splitmix;
 
 use super::binaural::{fade_out, render_arrivals, BandKernels, TailNoise};
@@ -277,6 +277,7 @@ pub struct Engine {
     scenes: Vec<OnceLock<SceneAcoustics>>,
     cache: LruCache<Key, Value>,
     bank: Arc<ClipBank>,
+    keep_alive: Vec<Arc<SceneEntry>>,
 }
 
 impl std::fmt::Debug for Engine {
@@ -290,7 +291,7 @@ impl std::fmt::Debug for Engine {
     }
 }
 
-type Registry = Mutex<Vec<(usize, String, Weak<Engine>)>>;
+type Registry = Mutex<Vec<(Vec<usize>, String, Weak<Engine>)>>;
 static ENGINES: OnceLock<Registry> = OnceLock::new();
 
 impl Engine {
@@ -327,13 +328,17 @@ impl Engine {
             scenes: (0..num_scenes).map(|_| OnceLock::new()).collect(),
             cache: LruCache::new(cfg.cache_bytes),
             bank,
+            keep_alive: Vec::new(),
         })
     }
 
-    /// The engine shared by all sensors built over the same resources and audio config.
-    pub fn shared(cfg: &AudioConfig, scenes: usize, bank: &Arc<ClipBank>) -> Result<Arc<Engine>> {
-        let key = Arc::as_ptr(bank) as usize;
-        let cfg_key = format!("{cfg:?}/{scenes}");
+    /// The engine shared by all sensors built over the same resources (the same scene and
+    /// bank allocations) and audio config. The engine keeps those scenes alive, so their
+    /// addresses identify them for as long as it exists.
+    pub fn shared(cfg: &AudioConfig, res: &Resources) -> Result<Arc<Engine>> {
+        let mut key: Vec<usize> = res.scenes.iter().map(|s| Arc::as_ptr(s) as usize).collect();
+        key.push(Arc::as_ptr(&res.bank) as usize);
+        let cfg_key = format!("{cfg:?}");
         let reg = ENGINES.get_or_init(|| Mutex::new(Vec::new()));
         let mut reg = reg.lock().unwrap_or_else(|e| e.into_inner());
         reg.retain(|(_, _, w)| w.strong_count() > 0);
@@ -344,7 +349,9 @@ impl Engine {
                 }
             }
         }
-        let e = Arc::new(Engine::new(cfg, scenes, bank.clone())?);
+        let mut e = Engine::new(cfg, res.scenes.len(), res.bank.clone())?;
+        e.keep_alive = res.scenes.clone();
+        let e = Arc::new(e);
         reg.push((key, cfg_key, Arc::downgrade(&e)));
         Ok(e)
     }

@@ -45,7 +45,7 @@ impl AudioSensor {
                 format!("sensor `{name}` needs a sound bank with at least one clip"),
             ));
         }
-        let engine = Engine::shared(cfg, res.scenes.len(), &res.bank)?;
+        let engine = Engine::shared(cfg, res)?;
         let (shape, low, high) = match output {
             AudioOutput::Spectrogram(_) => (vec![2, SPEC_F, SPEC_T], 0.0, f32::MAX),
             AudioOutput::Waveform => (vec![2, WAVE_LEN], f32::MIN, f32::MAX),
