@@ -205,28 +205,11 @@ pub const SENSOR_NAMES: &[&str] = &["pose", "audio", "audio_target", "waveform"]
 
 /// Builds the sensor called `name`.
 pub fn build_sensor(name: &str, cfg: &EnvConfig, res: &Resources) -> Result<Box<dyn Sensor>> {
-    use crate::acoustics::engine::Mixture;
-    use crate::acoustics::sensor::{AudioOutput, AudioSensor};
     match name {
         "pose" => Ok(Box::new(PoseSensor::new())),
-        "audio" => Ok(Box::new(AudioSensor::new(
-            name,
-            &cfg.audio,
-            res,
-            AudioOutput::Spectrogram(Mixture::All),
-        )?)),
-        "audio_target" => Ok(Box::new(AudioSensor::new(
-            name,
-            &cfg.audio,
-            res,
-            AudioOutput::Spectrogram(Mixture::Target),
-        )?)),
-        "waveform" => Ok(Box::new(AudioSensor::new(
-            name,
-            &cfg.audio,
-            res,
-            AudioOutput::Waveform,
-        )?)),
+        "audio" | "audio_target" | "waveform" => {
+            crate::acoustics::sensor::build(name, &cfg.audio, res)
+        }
         other => Err(SimError::config(
             "sensors",
             format!(

@@ -20,6 +20,22 @@ pub enum AudioOutput {
     Waveform,
 }
 
+/// Builds the audio sensor called `name` (`audio`, `audio_target` or `waveform`).
+pub fn build(name: &str, cfg: &AudioConfig, res: &Resources) -> Result<Box<dyn Sensor>> {
+    let output = match name {
+        "audio" => AudioOutput::Spectrogram(Mixture::All),
+        "audio_target" => AudioOutput::Spectrogram(Mixture::Target),
+        "waveform" => AudioOutput::Waveform,
+        other => {
+            return Err(SimError::config(
+                "sensors",
+                format!("`{other}` is not an audio sensor"),
+            ))
+        }
+    };
+    Ok(Box::new(AudioSensor::new(name, cfg, res, output)?))
+}
+
 /// One audio sensor over the shared engine.
 pub struct AudioSensor {
     spec: SensorSpec,

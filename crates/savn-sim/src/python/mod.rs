@@ -18,36 +18,11 @@ use crate::scene::Scene;
 use crate::sensors::SceneEntry;
 use crate::SimError;
 
-create_exception!(
-    _sim,
-    SavnError,
-    PyValueError,
-    "Base class of savn's input errors."
-);
-create_exception!(
-    _sim,
-    SceneError,
-    SavnError,
-    "A scene file or value is malformed."
-);
-create_exception!(
-    _sim,
-    InfeasibleError,
-    SavnError,
-    "A scene cannot host what was asked."
-);
-create_exception!(
-    _sim,
-    ConfigError,
-    SavnError,
-    "A configuration value is unknown or out of range."
-);
-create_exception!(
-    _sim,
-    DatasetError,
-    SavnError,
-    "An episode dataset is malformed or truncated."
-);
+create_exception!(_sim, SavnError, PyValueError, "Base class of savn's input errors.");
+create_exception!(_sim, SceneError, SavnError, "A scene file or value is malformed.");
+create_exception!(_sim, InfeasibleError, SavnError, "A scene cannot host what was asked.");
+create_exception!(_sim, ConfigError, SavnError, "A configuration value is unknown or out of range.");
+create_exception!(_sim, DatasetError, SavnError, "An episode dataset is malformed or truncated.");
 create_exception!(_sim, ActionError, SavnError, "An action array is invalid.");
 create_exception!(_sim, AudioError, SavnError, "Audio input is invalid.");
 create_exception!(_sim, VisionError, SavnError, "A vision request is invalid.");
