@@ -4,7 +4,7 @@ env:
   scenes: {name: procedural, seed: 0, train: 9, val: 4, test: 5}
   split: train
   episode: {num_sources: 3, min_spacing: 1.5, source_height: 1.5}
-  sensors: [pose]
+  sensors: [rgb, depth, audio]
   max_steps: 500
   seed: 0
 sounds:

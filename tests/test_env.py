@@ -17,7 +17,7 @@ from savn.envs import SavnVectorEnv
 
 @pytest.fixture(scope="module")
 def venv():
-    env = savn.make_vector_env(None, num_envs=6)
+    env = savn.make_vector_env({"env": {"sensors": ["pose"]}}, num_envs=6)
     yield env
     env.close()
 
@@ -126,7 +126,7 @@ def test_next_step_autoreset(venv):
 
 
 def test_truncation_at_max_steps():
-    env = savn.make_vector_env({"env": {"max_steps": 7}}, num_envs=2)
+    env = savn.make_vector_env({"env": {"max_steps": 7, "sensors": ["pose"]}}, num_envs=2)
     env.reset(seed=0)
     for i in range(7):
         _, _, term, trunc, _ = env.step(np.array([2, 3]))
@@ -194,12 +194,12 @@ def test_dataset_round_trip_and_errors(tmp_path):
 
 DETERMINISM = r"""
 import hashlib, sys, numpy as np, savn
-env = savn.make_vector_env({"env": {"num_threads": 0}}, num_envs=8)
+env = savn.make_vector_env({"env": {"num_threads": 0, "sensors": ["pose", "depth", "audio"]}}, num_envs=4)
 obs, info = env.reset(seed=5)
 h = hashlib.sha256()
 rng = np.random.default_rng(0)
-for _ in range(300):
-    obs, r, te, tr, info = env.step(rng.integers(0, 4, 8))
+for _ in range(60):
+    obs, r, te, tr, info = env.step(rng.integers(0, 4, 4))
     for k in sorted(obs):
         h.update(np.ascontiguousarray(obs[k]).tobytes())
     for a in (r, te, tr, info["spl"], info["geodesic"]):

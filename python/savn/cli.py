@@ -13,6 +13,7 @@ COMMAND_MODULES = [
     "savn.commands.episodes",
     "savn.commands.data",
     "savn.commands.vision",
+    "savn.commands.audio",
 ]
 
 GROUPS = {

@@ -22,6 +22,7 @@ fn bench_batch(c: &mut Criterion) {
     for threads in [1usize, 2] {
         let cfg = EnvConfig {
             num_threads: threads,
+            sensors: vec!["pose".into()],
             ..EnvConfig::default()
         };
         let scenes = build_scenes(&cfg, "train").unwrap();

@@ -76,7 +76,7 @@ impl Default for EnvConfig {
             episode: EpisodeConfig::default(),
             reward: RewardConfig::default(),
             max_steps: 500,
-            sensors: vec!["pose".into()],
+            sensors: vec!["rgb".into(), "depth".into(), "audio".into()],
             audio: AudioConfig::default(),
             vision: VisionConfig::default(),
             episode_order: EpisodeOrder::Random,
@@ -121,6 +121,7 @@ impl EnvConfig {
         self.nav.check()?;
         self.scenes.check()?;
         self.vision.check()?;
+        self.audio.check()?;
         for (i, s) in self.sensors.iter().enumerate() {
             if self.sensors[..i].contains(s) {
                 return Err(SimError::config(

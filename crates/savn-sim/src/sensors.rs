@@ -201,13 +201,24 @@ impl Sensor for PoseSensor {
 }
 
 /// Names of all registered sensors.
-pub const SENSOR_NAMES: &[&str] = &["pose", "rgb", "depth", "semantic"];
+pub const SENSOR_NAMES: &[&str] = &[
+    "pose",
+    "rgb",
+    "depth",
+    "semantic",
+    "audio",
+    "audio_target",
+    "waveform",
+];
 
 /// Builds the sensor called `name`.
 pub fn build_sensor(name: &str, cfg: &EnvConfig, res: &Resources) -> Result<Box<dyn Sensor>> {
     match name {
         "pose" => Ok(Box::new(PoseSensor::new())),
         "rgb" | "depth" | "semantic" => crate::vision::sensor::build(name, &cfg.vision, res),
+        "audio" | "audio_target" | "waveform" => {
+            crate::acoustics::sensor::build(name, &cfg.audio, res)
+        }
         other => Err(SimError::config(
             "sensors",
             format!(

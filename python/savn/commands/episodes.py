@@ -172,7 +172,7 @@ def cmd_viz_scene(args) -> int:
     else:
         from savn.envs import SavnVectorEnv
 
-        env = SavnVectorEnv(cfg, 1, overrides=[])
+        env = SavnVectorEnv(cfg, 1, overrides=["env.sensors=[pose]"])  # no rendering needed
         for k in range(200):
             env.reset(seed=cfg.env.get("seed", 0) + k)
             if env.scenes()[env._sim.scene_index(0)].id == scene.id:

@@ -2,6 +2,8 @@
 //! GIL around core calls, map [`SimError`] to Python exceptions in one place ([`to_py`]).
 //! Feature areas live in submodules, each with a `register` function.
 
+mod acoustics;
+
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -284,6 +286,7 @@ fn _sim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(scene_from_json, m)?)?;
     batch::register(m)?;
     vision::register(m)?;
+    acoustics::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
