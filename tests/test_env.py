@@ -194,7 +194,8 @@ def test_dataset_round_trip_and_errors(tmp_path):
 
 DETERMINISM = r"""
 import hashlib, sys, numpy as np, savn
-env = savn.make_vector_env({"env": {"num_threads": 0, "sensors": ["pose", "depth", "audio"]}}, num_envs=4)
+cfg = {"env": {"num_threads": 0, "sensors": ["pose", "depth", "audio"]}}
+env = savn.make_vector_env(cfg, num_envs=4)
 obs, info = env.reset(seed=5)
 h = hashlib.sha256()
 rng = np.random.default_rng(0)
