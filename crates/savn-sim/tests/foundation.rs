@@ -300,6 +300,7 @@ fn batch(threads: usize, n: usize, max_steps: u32) -> Batch {
         num_threads: threads,
         seed: 11,
         max_steps,
+        sensors: vec!["pose".into()],
         ..EnvConfig::default()
     };
     let scenes = cfg
