@@ -24,3 +24,11 @@ def config_from_args(args: argparse.Namespace, extra: list[str] | None = None):
     from savn.config import load_config
 
     return load_config(args.config, [*(extra or []), *args.overrides])
+
+
+def add_scene_args(p: argparse.ArgumentParser, seed: int = 0) -> None:
+    """`--kind` and `--seed` of a generated scene (for commands that work on one scene)."""
+    p.add_argument(
+        "--kind", default="apartment", help="layout kind: apartment, office, hotel, room"
+    )
+    p.add_argument("--seed", type=int, default=seed, help=f"layout seed (default {seed})")

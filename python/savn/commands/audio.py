@@ -4,7 +4,6 @@ pyroomacoustics, which are benchmark-only dependencies)."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -16,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from savn.commands import add_scene_args
+
 FS = 16000
 
 
@@ -26,7 +27,7 @@ def register(groups) -> None:
         description="Writes a PNG of the energy (dB) reaching every navigation node from one "
         "source, with the walls and doors of the plan.",
     )
-    _scene_args(p)
+    add_scene_args(p)
     p.add_argument(
         "--source-node",
         type=int,
@@ -45,7 +46,7 @@ def register(groups) -> None:
         "shortest path to the first one, and writes 1 s of binaural audio per step (16 kHz "
         "stereo WAV). Prints the interaural lag and level per step.",
     )
-    _scene_args(p)
+    add_scene_args(p)
     p.add_argument("--steps", type=int, default=8, help="steps to render (1 s each)")
     p.add_argument("--out", default="runs/listen/path.wav", help="output WAV")
     p.set_defaults(func=cmd_listen)
@@ -63,13 +64,6 @@ def register(groups) -> None:
     p.add_argument("--no-pra", action="store_true", help="skip the pyroomacoustics comparison")
     p.add_argument("--out", default="runs/bench/audio.json", help="JSON results")
     p.set_defaults(func=cmd_bench)
-
-
-def _scene_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--kind", default="apartment", help="layout kind: apartment, office, hotel, room"
-    )
-    p.add_argument("--seed", type=int, default=0, help="layout seed")
 
 
 def _make_scene(args):

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from savn.commands import add_scene_args
+
 
 def register(groups) -> None:
     p = groups["viz"].add_parser(
@@ -17,8 +19,7 @@ def register(groups) -> None:
         description="Renders the egocentric RGB-D frames seen walking the shortest path between "
         "two nodes of a generated scene; writes a strip (RGB above, depth below) as PNG.",
     )
-    p.add_argument("--kind", default="apartment", help="layout kind (apartment, office, ...)")
-    p.add_argument("--seed", type=int, default=0, help="scene seed")
+    add_scene_args(p)
     p.add_argument("--start", type=int, default=None, help="start node (default 0)")
     p.add_argument("--goal", type=int, default=None, help="goal node (default: the farthest)")
     p.add_argument("--width", type=int, default=128)
@@ -41,8 +42,7 @@ def register(groups) -> None:
         description="Renders every (node, heading) pose of a generated scene repeatedly and "
         "reports frames/s; a vectorised numpy ray caster of the same scene is the reference.",
     )
-    b.add_argument("--kind", default="apartment")
-    b.add_argument("--seed", type=int, default=1)
+    add_scene_args(b, seed=1)
     b.add_argument("--sizes", type=int, nargs="+", default=[64, 128], help="square resolutions")
     b.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     b.add_argument("--seconds", type=float, default=2.0, help="minimum timing per case")

@@ -121,6 +121,7 @@ pub fn ray_segment(o: P2, d: P2, a: P2, b: P2) -> Option<(f64, f64)> {
 }
 
 /// Slab test of a ray against an axis-aligned rectangle: (t_enter, t_exit) if hit with t_exit > 0.
+#[inline]
 pub fn ray_rect(o: P2, d: P2, min: P2, max: P2) -> Option<(f64, f64)> {
     let mut t0 = f64::NEG_INFINITY;
     let mut t1 = f64::INFINITY;

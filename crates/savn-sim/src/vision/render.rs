@@ -1,7 +1,7 @@
 //! The column renderer (see the module docs of `vision`).
 
 use crate::error::{Result, SimError};
-use crate::scene::geom::P2;
+use crate::scene::geom::{self, P2};
 
 use super::scene::{Band, Surface, VisionScene, CLASS_CEILING, CLASS_FLOOR, CLASS_VOID};
 use super::VisionConfig;
@@ -420,25 +420,11 @@ impl Renderer {
     }
 }
 
-/// Slab test: the interval (t_enter, t_exit) of ray o + t d inside the rectangle, t_exit > 0.
+/// The interval (t_enter, t_exit) of ray o + t d inside the rectangle, t_exit > 0; grazing
+/// touches (t_enter == t_exit) are not hits.
 #[inline]
 fn slab(o: P2, d: P2, min: P2, max: P2) -> Option<(f64, f64)> {
-    let mut t0 = f64::NEG_INFINITY;
-    let mut t1 = f64::INFINITY;
-    for k in 0..2 {
-        if d[k].abs() < 1e-15 {
-            if o[k] < min[k] || o[k] > max[k] {
-                return None;
-            }
-        } else {
-            let inv = 1.0 / d[k];
-            let (a, b) = ((min[k] - o[k]) * inv, (max[k] - o[k]) * inv);
-            let (a, b) = if a <= b { (a, b) } else { (b, a) };
-            t0 = t0.max(a);
-            t1 = t1.min(b);
-        }
-    }
-    (t1 > t0 && t1 > 0.0).then_some((t0, t1))
+    geom::ray_rect(o, d, min, max).filter(|&(t0, t1)| t1 > t0)
 }
 
 /// Insertion sort by depth (lists are short and mostly sorted); ties keep insertion order.
