@@ -62,6 +62,12 @@ def register(groups) -> None:
     p.add_argument("--envs", type=int, default=16, help="envs in the batch")
     p.add_argument("--steps", type=int, default=2000, help="batch steps per measurement")
     p.add_argument("--threads", default="1,2", help="comma-separated thread counts")
+    p.add_argument(
+        "--sensors",
+        default="pose",
+        help="comma-separated sensors to render each step (e.g. rgb,depth,audio: the full "
+        "observation; default pose, the navigation cost alone)",
+    )
     p.add_argument("--out", "-o", default="runs/bench/nav.json", help="JSON results")
     p.set_defaults(func=cmd_bench_nav)
 
@@ -193,7 +199,8 @@ def cmd_bench_nav(args) -> int:
     rng = np.random.default_rng(0)
     rows = []
     for t in threads:
-        cfg = config_from_args(args, [f"env.num_threads={t}", "env.sensors=[pose]"])
+        sensors = [x.strip() for x in args.sensors.split(",") if x.strip()]
+        cfg = config_from_args(args, [f"env.num_threads={t}", f"env.sensors=[{','.join(sensors)}]"])
         env = SavnVectorEnv(cfg, args.envs)
         env.reset(seed=0)
         acts = rng.integers(0, 4, size=(args.steps, args.envs))
@@ -207,6 +214,7 @@ def cmd_bench_nav(args) -> int:
             {
                 "threads": t,
                 "envs": args.envs,
+                "sensors": sensors,
                 "batch_steps": args.steps,
                 "env_steps_per_s": args.envs * args.steps / dt,
                 "batch_steps_per_s": args.steps / dt,
