@@ -52,3 +52,13 @@ def make_vector_env(config=None, num_envs=4, episodes=None, overrides=()):
     from savn.envs import make_vector_env as _make_vector_env
 
     return _make_vector_env(config, num_envs, episodes=episodes, overrides=overrides)
+
+
+_SUBMODULES = ("acoustics", "vision", "sounds", "envs", "config", "scene")
+
+
+def __getattr__(name):
+    """`savn.acoustics`, `savn.vision`, ... load on first use."""
+    if name in _SUBMODULES:
+        return _importlib.import_module(f"savn.{name}")
+    raise AttributeError(f"module 'savn' has no attribute {name!r}")
