@@ -3,7 +3,10 @@
 use std::sync::Arc;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use savn_sim::acoustics::engine::{rir_points, Engine, Mixture};
+use savn_sim::acoustics::binaural::{BandKernels, TailNoise};
+use savn_sim::acoustics::engine::{
+    render_rir, rir_points, Engine, Mixture, SceneAcoustics, SourceTrace,
+};
 use savn_sim::acoustics::AudioConfig;
 use savn_sim::dsp::{Plans, SPEC_LEN, WAVE_LEN};
 use savn_sim::episode::Source;
@@ -82,5 +85,169 @@ fn bench_audio(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_audio);
+/// The uncached per-pose path for an already-traced source: distinct (node, heading) poses,
+/// split by stage (arrival list, RIR synthesis, RIR spectrum) and end to end through the engine.
+fn bench_uncached_pose(c: &mut Criterion) {
+    let scene = generate(LayoutKind::Apartment, 0, "bench").unwrap();
+    let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
+    let entry = SceneEntry { scene, graph };
+    let cfg = AudioConfig::default();
+    let n = entry.graph.num_nodes() as u32;
+    let receivers: Vec<[f64; 3]> = entry
+        .graph
+        .positions()
+        .iter()
+        .map(|p| [p[0], p[1], cfg.ear_height])
+        .collect();
+    let sp = entry.graph.position(3);
+    let source = [sp[0], sp[1], 1.5];
+    let sa = SceneAcoustics::new(&entry.scene, receivers.clone());
+    let tr = SourceTrace::new(&sa, &cfg, source);
+    let fs = f64::from(cfg.sample_rate);
+    let kernels = BandKernels::new(fs);
+    let noise = TailNoise::new(2 * cfg.rir_len(), fs, cfg.seed).unwrap();
+    let arrs: Vec<_> = receivers.iter().map(|&r| tr.arrivals(&sa, r)).collect();
+    let mean_arr = arrs.iter().map(Vec::len).sum::<usize>() as f64 / arrs.len() as f64;
+    eprintln!(
+        "apartment: {n} nodes, {} images, {mean_arr:.1} arrivals per receiver",
+        tr.tree.images.len()
+    );
+    let plans = Plans::new(WAVE_LEN, cfg.rir_len());
+    let mut s = plans.scratch();
+    let mut g = c.benchmark_group("uncached_pose");
+    let mut k = 0u32;
+    g.bench_function("arrivals", |b| {
+        b.iter(|| {
+            k = (k + 1) % n;
+            tr.arrivals(&sa, receivers[k as usize])
+        })
+    });
+    g.bench_function("render_rir_binaural", |b| {
+        b.iter(|| {
+            k = (k + 1) % n;
+            let h = f64::from(k % 4) * std::f64::consts::FRAC_PI_2;
+            render_rir(
+                &cfg,
+                &kernels,
+                &noise,
+                &arrs[k as usize],
+                &tr.hist,
+                k as usize,
+                Some(h),
+                17,
+            )
+        })
+    });
+    let rir = render_rir(&cfg, &kernels, &noise, &arrs[5], &tr.hist, 5, Some(0.0), 17);
+    let mut spec = vec![realfft::num_complex::Complex32::new(0.0, 0.0); 2 * plans.num_bins()];
+    let nb = plans.num_bins();
+    g.bench_function("rir_spectrum_2_ears", |b| {
+        b.iter(|| {
+            for (ear, r) in rir.iter().enumerate() {
+                plans
+                    .spectrum(r, &mut spec[ear * nb..(ear + 1) * nb], &mut s)
+                    .unwrap();
+            }
+        })
+    });
+    // End to end: one source, every iteration a pose the engine has not seen (the trace is warm).
+    let clips: Vec<f32> = (0..WAVE_LEN)
+        .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
+        .collect();
+    let bank = Arc::new(ClipBank {
+        clips,
+        clip_len: WAVE_LEN,
+        class_of_clip: vec![0],
+        num_classes: 1,
+        sample_rate: 16000,
+    });
+    let sources = vec![Source {
+        node: 3,
+        position: source,
+        class_id: 0,
+        clip_id: 0,
+    }];
+    let mut wave = vec![0f32; 2 * WAVE_LEN];
+    let mut out = vec![0f32; 2 * SPEC_LEN];
+    let fresh = || {
+        let e = Engine::new(&cfg, 1, bank.clone()).unwrap();
+        let mut d = e.plans.scratch();
+        let mut w = vec![0f32; 2 * WAVE_LEN];
+        e.step_waveform(0, &entry, &sources, 0, 0, 0, Mixture::All, &mut d, &mut w)
+            .unwrap();
+        (e, d)
+    };
+    let (mut e, mut d) = fresh();
+    let mut pose = 1u32;
+    for (name, headings) in [
+        ("engine_step_new_node", false),
+        ("engine_step_new_heading", true),
+    ] {
+        g.bench_function(name, |b| {
+            b.iter_custom(|iters| {
+                let mut total = std::time::Duration::ZERO;
+                for _ in 0..iters {
+                    if pose >= 4 * n {
+                        (e, d) = fresh();
+                        pose = 1;
+                    }
+                    // New node: each node once at heading 0 then the next node; new heading:
+                    // the arrivals of the node are cached, only the heading changes.
+                    let (node, heading) = if headings {
+                        (pose / 4, (pose % 4) as u8)
+                    } else {
+                        (pose % n, (pose / n) as u8)
+                    };
+                    pose += 1;
+                    if headings && heading == 0 {
+                        // Untimed: brings the node's arrivals into the cache.
+                        e.step_waveform(
+                            0,
+                            &entry,
+                            &sources,
+                            0,
+                            node,
+                            0,
+                            Mixture::All,
+                            &mut d,
+                            &mut wave,
+                        )
+                        .unwrap();
+                        pose += 1;
+                    }
+                    let heading = if headings && heading == 0 { 1 } else { heading };
+                    let t0 = std::time::Instant::now();
+                    e.step_waveform(
+                        0,
+                        &entry,
+                        &sources,
+                        0,
+                        node,
+                        heading,
+                        Mixture::All,
+                        &mut d,
+                        &mut wave,
+                    )
+                    .unwrap();
+                    for ear in 0..2 {
+                        e.plans
+                            .spectrogram(
+                                &wave[ear * WAVE_LEN..(ear + 1) * WAVE_LEN],
+                                &mut out[ear * SPEC_LEN..(ear + 1) * SPEC_LEN],
+                                &mut d,
+                            )
+                            .unwrap();
+                    }
+                    total += t0.elapsed();
+                }
+                total
+            })
+        });
+        (e, d) = fresh();
+        pose = 1;
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench_audio, bench_uncached_pose);
 criterion_main!(benches);
