@@ -15,6 +15,7 @@
 //!   ears use independent noise, so the diffuse tail is decorrelated between them.
 
 use std::f64::consts::PI;
+use std::sync::{Arc, Mutex, OnceLock};
 
 use rand::Rng;
 use realfft::RealFftPlanner;
@@ -255,41 +256,70 @@ impl TailNoise {
         offset: usize,
         out: &mut [f32],
     ) {
+        self.add_tails(hist, h, fs, &[ear], offset, &mut [out]);
+    }
+
+    /// As [`TailNoise::add_tail`] for several ears at once: `outs[k]` gets the tail with the
+    /// noise of `ears[k]` (the envelope is computed once for all of them).
+    pub fn add_tails(
+        &self,
+        hist: &[f32],
+        h: &Histograms,
+        fs: f64,
+        ears: &[usize],
+        offset: usize,
+        outs: &mut [&mut [f32]],
+    ) {
         let spb = h.bin_s * fs;
         let bins = h.bins;
-        if bins == 0 {
+        if bins == 0 || outs.is_empty() {
             return;
         }
+        let len = outs.iter().map(|o| o.len()).max().unwrap_or(0);
         // Amplitude envelope per bin centre.
         let amp: Vec<f64> = hist
             .iter()
             .map(|&e| (f64::from(e).max(0.0) / spb).sqrt())
             .collect();
+        let mut env = vec![0f64; len];
         for b in 0..NUM_BANDS {
             if (0..bins).all(|i| amp[i * NUM_BANDS + b] == 0.0) {
                 continue;
             }
-            let noise = self.band(ear, b);
-            for (n, o) in out.iter_mut().enumerate() {
+            // Before the first bin centre the envelope holds; after the last it ends.
+            let at = |j: i64| -> f64 {
+                if j < 0 {
+                    amp[b]
+                } else if j as usize >= bins {
+                    0.0
+                } else {
+                    amp[j as usize * NUM_BANDS + b]
+                }
+            };
+            // Linear interpolation between bin centres, the bin index advancing with n.
+            let mut i = (-0.5f64).floor() as i64;
+            let (mut a0, mut a1) = (at(i), at(i + 1));
+            for (n, e) in env.iter_mut().enumerate() {
                 let x = n as f64 / spb - 0.5;
-                let i = x.floor();
-                let f = x - i;
-                let i = i as i64;
-                let at = |j: i64| -> f64 {
-                    if j < 0 || j as usize >= bins {
-                        // Before the first bin centre the envelope holds; after the last it ends.
-                        if j < 0 {
-                            amp[b]
-                        } else {
-                            0.0
-                        }
-                    } else {
-                        amp[j as usize * NUM_BANDS + b]
-                    }
-                };
-                let env = at(i) * (1.0 - f) + at(i + 1) * f;
-                if env != 0.0 {
-                    *o += (env * f64::from(noise[(offset + n) % self.len])) as f32;
+                while x >= (i + 1) as f64 {
+                    i += 1;
+                    a0 = a1;
+                    a1 = at(i + 1);
+                }
+                let f = x - i as f64;
+                *e = a0 * (1.0 - f) + a1 * f;
+            }
+            for (&ear, o) in ears.iter().zip(outs.iter_mut()) {
+                let noise = self.band(ear, b);
+                let n0 = offset % self.len;
+                let first = (self.len - n0).min(o.len());
+                let (head, tail) = o.split_at_mut(first);
+                for ((o, &e), &v) in head.iter_mut().zip(&env).zip(&noise[n0..]) {
+                    *o += (e * f64::from(v)) as f32;
+                }
+                // Wrapped part (only when the offset runs past the end of the noise).
+                for (k, o) in tail.iter_mut().enumerate() {
+                    *o += (env[first + k] * f64::from(noise[k % self.len])) as f32;
                 }
             }
         }
@@ -299,11 +329,35 @@ impl TailNoise {
 /// Raised-cosine fade over the last `frac` of the signal.
 pub fn fade_out(x: &mut [f32], frac: f64) {
     let n = x.len();
-    let m = ((n as f64 * frac) as usize).max(1).min(n);
-    for i in 0..m {
-        let u = (i as f64 + 1.0) / m as f64;
-        x[n - m + i] *= (0.5 * (1.0 + (PI * u).cos())) as f32;
+    let w = fade_window(n, frac);
+    for (v, &g) in x[n - w.len()..].iter_mut().zip(w.iter()) {
+        *v *= g;
     }
+}
+
+type FadeKey = (usize, u64);
+static FADES: OnceLock<Mutex<Vec<(FadeKey, Arc<[f32]>)>>> = OnceLock::new();
+
+/// The gains of [`fade_out`] for a signal of `n` samples, tabulated once per (n, frac).
+fn fade_window(n: usize, frac: f64) -> Arc<[f32]> {
+    let key = (n, frac.to_bits());
+    let reg = FADES.get_or_init(|| Mutex::new(Vec::new()));
+    let mut reg = reg.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some((_, w)) = reg.iter().find(|(k, _)| *k == key) {
+        return w.clone();
+    }
+    let m = ((n as f64 * frac) as usize).max(1).min(n);
+    let w: Arc<[f32]> = (0..m)
+        .map(|i| {
+            let u = (i as f64 + 1.0) / m as f64;
+            (0.5 * (1.0 + (PI * u).cos())) as f32
+        })
+        .collect();
+    if reg.len() >= 8 {
+        reg.remove(0);
+    }
+    reg.push((key, w.clone()));
+    w
 }
 
 #[cfg(test)]

@@ -87,6 +87,49 @@ impl SourceTrace {
     }
 }
 
+/// The late tail of one RIR before the fade: `channels` channels (1 omni, 2 binaural: the
+/// noise of each ear), heading-independent, so the engine keeps it per (source, receiver).
+pub fn render_tail(
+    cfg: &AudioConfig,
+    noise: &TailNoise,
+    hist: &Histograms,
+    receiver: usize,
+    channels: usize,
+    noise_offset: usize,
+) -> Vec<Vec<f32>> {
+    let fs = f64::from(cfg.sample_rate);
+    let mut out = vec![vec![0f32; cfg.rir_len()]; channels];
+    let ears: Vec<usize> = (0..channels).collect();
+    let mut outs: Vec<&mut [f32]> = out.iter_mut().map(|o| o.as_mut_slice()).collect();
+    noise.add_tails(
+        hist.receiver(receiver),
+        hist,
+        fs,
+        &ears,
+        noise_offset,
+        &mut outs,
+    );
+    out
+}
+
+/// One RIR from its discrete arrivals and its tail (from [`render_tail`] with one channel per
+/// output channel): `heading = None` -> omni (one channel), else binaural (left, right).
+pub fn render_rir_with_tail(
+    cfg: &AudioConfig,
+    kernels: &BandKernels,
+    arrivals: &[Arrival],
+    tail: &[Vec<f32>],
+    heading: Option<f64>,
+) -> Vec<Vec<f32>> {
+    let fs = f64::from(cfg.sample_rate);
+    let mut out = tail.to_vec();
+    render_arrivals(kernels, arrivals, heading, cfg.head_radius, fs, &mut out);
+    for o in out.iter_mut() {
+        fade_out(o, 0.1);
+    }
+    out
+}
+
 /// Renders one RIR: `heading = None` -> omni (one channel), else binaural (left, right).
 #[allow(clippy::too_many_arguments)]
 pub fn render_rir(
@@ -99,17 +142,9 @@ pub fn render_rir(
     heading: Option<f64>,
     noise_offset: usize,
 ) -> Vec<Vec<f32>> {
-    let fs = f64::from(cfg.sample_rate);
-    let len = cfg.rir_len();
     let ch = if heading.is_some() { 2 } else { 1 };
-    let mut out = vec![vec![0f32; len]; ch];
-    render_arrivals(kernels, arrivals, heading, cfg.head_radius, fs, &mut out);
-    let h = hist.receiver(receiver);
-    for (ear, o) in out.iter_mut().enumerate() {
-        noise.add_tail(h, hist, fs, ear, noise_offset, o);
-        fade_out(o, 0.1);
-    }
-    out
+    let tail = render_tail(cfg, noise, hist, receiver, ch, noise_offset);
+    render_rir_with_tail(cfg, kernels, arrivals, &tail, heading)
 }
 
 type Tables = (Arc<BandKernels>, Arc<TailNoise>);
@@ -244,9 +279,16 @@ enum Key {
     Clip(u32),
 }
 
+/// What the engine keeps per (source, receiver): everything of a RIR but the heading.
+struct Pair {
+    arrivals: Vec<Arrival>,
+    /// The tail before the fade, one channel per output channel.
+    tail: Vec<Vec<f32>>,
+}
+
 enum Value {
     Trace(SourceTrace),
-    Arrivals(Vec<Arrival>),
+    Arrivals(Pair),
     Spectrum(Vec<Complex32>),
 }
 
@@ -402,7 +444,7 @@ impl Engine {
         Ok((v, sa))
     }
 
-    /// Arrivals from `src` to node `rcv`.
+    /// Arrivals and tail from `src` to node `rcv`.
     fn arrivals(&self, idx: usize, entry: &SceneEntry, src: P3, rcv: u32) -> Result<Arc<Value>> {
         entry.graph.check_node(rcv, "receiver_node")?;
         let key = Key::Arrivals {
@@ -417,30 +459,37 @@ impl Engine {
                     "cache: trace key holds another value".into(),
                 ));
             };
-            let a = t.arrivals(sa, sa.receivers[rcv as usize]);
-            let b = (a.len() * std::mem::size_of::<Arrival>() + 64) as u64;
-            Ok((Value::Arrivals(a), b))
+            let r = sa.receivers[rcv as usize];
+            let arrivals = t.arrivals(sa, r);
+            let ch = if self.cfg.binaural { 2 } else { 1 };
+            let tail = render_tail(
+                &self.cfg,
+                &self.noise,
+                &t.hist,
+                rcv as usize,
+                ch,
+                pair_offset(src, r, self.noise.len - self.cfg.rir_len()),
+            );
+            let b = (arrivals.len() * std::mem::size_of::<Arrival>()
+                + tail.iter().map(|c| c.len() * 4).sum::<usize>()
+                + 64) as u64;
+            Ok((Value::Arrivals(Pair { arrivals, tail }), b))
         })
     }
 
     /// The time-domain RIR for a request (omni when `binaural` is false in the config).
     pub fn rir(&self, entry: &SceneEntry, req: &RirRequest) -> Result<Vec<Vec<f32>>> {
-        let arr = self.arrivals(req.scene, entry, req.source, req.receiver_node)?;
-        let (t, sa) = self.trace(req.scene, entry, req.source)?;
-        let (Value::Arrivals(arr), Value::Trace(t)) = (&*arr, &*t) else {
+        let pair = self.arrivals(req.scene, entry, req.source, req.receiver_node)?;
+        let Value::Arrivals(pair) = &*pair else {
             return Err(SimError::Internal("cache: unexpected value kind".into()));
         };
-        let rcv = sa.receivers[req.receiver_node as usize];
         let heading = self.cfg.binaural.then(|| heading_angle(req.heading));
-        let mut out = render_rir(
+        let mut out = render_rir_with_tail(
             &self.cfg,
             &self.kernels,
-            &self.noise,
-            arr,
-            &t.hist,
-            req.receiver_node as usize,
+            &pair.arrivals,
+            &pair.tail,
             heading,
-            pair_offset(req.source, rcv, self.noise.len - self.cfg.rir_len()),
         );
         if out.len() == 1 {
             out.push(out[0].clone());
