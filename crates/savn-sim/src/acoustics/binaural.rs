@@ -335,8 +335,8 @@ pub fn fade_out(x: &mut [f32], frac: f64) {
     }
 }
 
-type FadeKey = (usize, u64);
-static FADES: OnceLock<Mutex<Vec<(FadeKey, Arc<[f32]>)>>> = OnceLock::new();
+type Fades = Mutex<Vec<((usize, u64), Arc<[f32]>)>>;
+static FADES: OnceLock<Fades> = OnceLock::new();
 
 /// The gains of [`fade_out`] for a signal of `n` samples, tabulated once per (n, frac).
 fn fade_window(n: usize, frac: f64) -> Arc<[f32]> {
