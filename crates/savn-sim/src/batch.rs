@@ -235,8 +235,9 @@ impl Batch {
     pub fn resources(&self) -> &Resources {
         &self.res
     }
-    pub fn specs(&self) -> Vec<SensorSpec> {
-        self.sensors.iter().map(|s| s.spec().clone()).collect()
+    /// The sensors' specs, in config order (row-aligned with [`Batch::observations`]).
+    pub fn specs(&self) -> impl Iterator<Item = &SensorSpec> + '_ {
+        self.sensors.iter().map(|s| s.spec())
     }
     pub fn observations(&self) -> &[ObsBuf] {
         &self.obs

@@ -162,13 +162,12 @@ impl PyBatch {
     fn specs(&self) -> Vec<(String, Vec<usize>, &'static str, f32, f32)> {
         self.lock()
             .specs()
-            .into_iter()
             .map(|s| {
                 let dt = match s.dtype {
                     DType::F32 => "float32",
                     DType::U8 => "uint8",
                 };
-                (s.name, s.shape, dt, s.low, s.high)
+                (s.name.clone(), s.shape.clone(), dt, s.low, s.high)
             })
             .collect()
     }
@@ -251,7 +250,7 @@ impl PyBatch {
         let d = PyDict::new(py);
         let b = self.lock();
         let n = b.num_envs();
-        for (spec, buf) in b.specs().iter().zip(b.observations()) {
+        for (spec, buf) in b.specs().zip(b.observations()) {
             let mut shape = vec![n];
             shape.extend(&spec.shape);
             let arr = match buf {
