@@ -8,8 +8,6 @@ planar distance along the view axis in metres.
 
 from __future__ import annotations
 
-from collections import deque
-
 import numpy as np
 
 from savn import _sim
@@ -49,34 +47,12 @@ def heading_towards(dx: float, dy: float) -> float:
 
 
 def shortest_path(scene, start: int, goal: int) -> list[int]:
-    """Nodes of a shortest path from `start` to `goal` over the navigability graph (BFS; every
-    edge is one grid step). Raises `ValueError` if the goal is unreachable."""
-    g = scene.graph()
-    n = len(g["positions"])
-    for name, v in (("start", start), ("goal", goal)):
-        if not 0 <= v < n:
-            raise ValueError(f"`{name}`: expected a node id in [0, {n}), got {v}")
-    adj: list[list[int]] = [[] for _ in range(n)]
-    for a, b in g["edges"]:
-        adj[int(a)].append(int(b))
-        adj[int(b)].append(int(a))
-    prev = [-1] * n
-    prev[start] = start
-    queue = deque([start])
-    while queue:
-        u = queue.popleft()
-        if u == goal:
-            break
-        for v in sorted(adj[u]):
-            if prev[v] < 0:
-                prev[v] = u
-                queue.append(v)
-    if prev[goal] < 0:
+    """Nodes of a shortest path from `start` to `goal` over the navigability graph (the core's
+    `Scene.shortest_path`). Raises `ValueError` for a bad node id or an unreachable goal."""
+    path = scene.shortest_path(int(start), int(goal))
+    if path is None:
         raise ValueError(f"`goal`: node {goal} is not reachable from node {start}")
-    path = [goal]
-    while path[-1] != start:
-        path.append(prev[path[-1]])
-    return path[::-1]
+    return list(path)
 
 
 def path_poses(scene, path: list[int]) -> np.ndarray:
