@@ -83,16 +83,6 @@ def _check_keys(d: dict, defaults: dict, where: str) -> None:
             _check_keys(v, defaults[k], f"{where}{k}.")
 
 
-def _merge(base: dict, over: dict) -> dict:
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = v
-    return out
-
-
 def _parse_override(item: str) -> tuple[list[str], Any]:
     if "=" not in item:
         raise ConfigError(f"--set `{item}`: expected key=value, e.g. env.episode.num_sources=3")
@@ -184,8 +174,3 @@ def load_config(
             cur = nxt
         cur[keys[-1]] = value
     return from_dict(base)
-
-
-def merged_env(cfg: Config) -> dict[str, Any]:
-    """The env section with every default filled in."""
-    return _merge(default_env(), cfg.env)
