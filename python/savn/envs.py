@@ -113,9 +113,7 @@ class SavnVectorEnv(gym.vector.VectorEnv):
             raise ActionError(
                 f"actions: expected shape ({self.num_envs},), one per env, got {a.shape}"
             )
-        if a.size and (a.min() < 0 or a.max() > 3):
-            bad = int(np.flatnonzero((a < 0) | (a > 3))[0])
-            raise ActionError(f"actions: expected values in 0..3, got {a[bad]} at env {bad}")
+        # The value range is checked by the core (one check, naming the env).
         return np.ascontiguousarray(a, dtype=np.int64)
 
     def step(self, actions):
