@@ -30,15 +30,7 @@ fn bench_audio(c: &mut Criterion) {
         sample_rate: 16000,
     });
     let engine = Engine::new(&AudioConfig::default(), 1, bank).unwrap();
-    let src = |node: u32, clip: u32| {
-        let p = entry.graph.position(node);
-        Source {
-            node,
-            position: [p[0], p[1], 1.5],
-            class_id: clip,
-            clip_id: clip,
-        }
-    };
+    let src = |node: u32, clip: u32| Source::on_node(&entry.graph, node, 1.5, clip, clip);
     let sources = vec![src(3, 0), src(40, 1)];
     let mut dsp = engine.plans.scratch();
     let mut wave = vec![0f32; 2 * WAVE_LEN];

@@ -40,6 +40,25 @@ pub struct Episode {
     pub optimal_actions: u32,
 }
 
+impl Source {
+    /// A source on graph node `node` at `height` metres above the floor.
+    pub fn on_node(
+        graph: &NavGraph,
+        node: u32,
+        height: f64,
+        class_id: u32,
+        clip_id: u32,
+    ) -> Source {
+        let p = graph.position(node);
+        Source {
+            node,
+            position: [p[0], p[1], height],
+            class_id,
+            clip_id,
+        }
+    }
+}
+
 impl Episode {
     pub fn target_source(&self) -> &Source {
         &self.sources[self.target as usize]
@@ -238,13 +257,8 @@ pub fn sample_episode(
             .zip(&cls)
             .map(|(&node, &class_id)| {
                 let pool = &clips.by_class[class_id as usize];
-                let p = graph.position(node);
-                Source {
-                    node,
-                    position: [p[0], p[1], cfg.source_height],
-                    class_id,
-                    clip_id: pool[rng.random_range(0..pool.len())],
-                }
+                let clip = pool[rng.random_range(0..pool.len())];
+                Source::on_node(graph, node, cfg.source_height, class_id, clip)
             })
             .collect();
         return Ok(Episode {

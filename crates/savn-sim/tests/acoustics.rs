@@ -117,15 +117,7 @@ fn step_audio_is_deterministic_across_threads_and_cache_states() {
         cache_bytes: 2_000_000,
         ..AudioConfig::default()
     };
-    let src = |node: u32, clip: u32| {
-        let p = entry.graph.position(node);
-        Source {
-            node,
-            position: [p[0], p[1], 1.5],
-            class_id: clip,
-            clip_id: clip,
-        }
-    };
+    let src = |node: u32, clip: u32| Source::on_node(&entry.graph, node, 1.5, clip, clip);
     let poses: Vec<(Vec<Source>, u32, u8)> = (0..8u32)
         .map(|i| {
             (

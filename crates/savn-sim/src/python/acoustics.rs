@@ -333,14 +333,8 @@ impl PyAudioRenderer {
                             let e = &self.scenes[sc[i] as usize];
                             let sources: Vec<Source> = (0..s)
                                 .map(|k| {
-                                    let node = sn[i * s + k];
-                                    let p = e.graph.position(node);
-                                    Source {
-                                        node,
-                                        position: [p[0], p[1], self.source_height],
-                                        class_id: 0,
-                                        clip_id: ci[i * s + k],
-                                    }
+                                    let (node, clip) = (sn[i * s + k], ci[i * s + k]);
+                                    Source::on_node(&e.graph, node, self.source_height, 0, clip)
                                 })
                                 .collect();
                             let w: &mut [f32] = if spec { wave } else { o };
