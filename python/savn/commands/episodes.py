@@ -48,7 +48,10 @@ def register(groups) -> None:
     p.add_argument("--scene", type=int, default=0, help="scene index within the split")
     p.add_argument("--dataset", default=None, help="draw an episode of this dataset")
     p.add_argument(
-        "--episode", type=int, default=None, help="episode index (default: a sampled one)"
+        "--episode",
+        type=int,
+        default=None,
+        help="episode index in --dataset; without a dataset, the seed of the sampled episode",
     )
     p.add_argument("--out", "-o", default=None, help="PNG path")
     p.set_defaults(func=cmd_viz_scene)
@@ -161,7 +164,7 @@ def cmd_viz_scene(args) -> int:
     if not 0 <= args.scene < len(scenes):
         raise ValueError(f"--scene: expected 0..{len(scenes) - 1} for split {args.split}")
     scene = scenes[args.scene]
-    bank = sound_inputs(cfg, args.split)[0]
+    bank, class_ids, keep = sound_inputs(cfg, args.split)
     episode = None
     if args.dataset:
         eps = json.loads(_sim.load_dataset_json(args.dataset))["episodes"]
@@ -176,14 +179,12 @@ def cmd_viz_scene(args) -> int:
                     f"episode's scene {episode['scene_id']} is not in split {args.split}"
                 )
     else:
-        from savn.envs import SavnVectorEnv
-
-        env = SavnVectorEnv(cfg, 1, overrides=["env.sensors=[pose]"])  # no rendering needed
-        for k in range(200):
-            env.reset(seed=cfg.env.get("seed", 0) + k)
-            if env.scenes()[env._sim.scene_index(0)].id == scene.id:
-                episode = env.episode(0)
-                break
+        seed = args.episode if args.episode is not None else cfg.episodes.seed
+        episode = json.loads(
+            _sim.sample_episodes_json(
+                cfg.env_json(), args.split, 1, seed, class_ids, keep, len(bank.classes), args.scene
+            )
+        )[0]
     out = Path(args.out) if args.out else Path(cfg.run_dir) / "viz" / f"{scene.id}.png"
     save_scene_png(scene, out, episode, bank.classes)
     print(f"wrote {out}")

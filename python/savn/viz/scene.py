@@ -22,7 +22,7 @@ def plot_scene(scene, episode: dict | None = None, classes=None, ax=None, show_n
     g = scene.graph()
     if ax is None:
         (x0, y0), (x1, y1) = scene.bounds()
-        w = max(4.0, min(14.0, (x1 - x0) * 0.6))
+        w = max(6.5, min(14.0, (x1 - x0) * 0.6))
         _, ax = plt.subplots(figsize=(w, w * (y1 - y0) / max(x1 - x0, 1e-6) + 0.8))
     for r in data["rooms"]:
         (ax0, ay0), (ax1, ay1) = r["min"], r["max"]

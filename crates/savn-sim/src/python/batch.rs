@@ -325,11 +325,7 @@ fn generate_dataset<'py>(
     let split = split.to_string();
     let ds = py
         .detach(|| -> crate::Result<Dataset> {
-            if num == 0 {
-                return Err(SimError::argument("num", "expected at least 1 episode"));
-            }
-            let scenes = build_scenes(&cfg, &split)?;
-            let episodes = sample_dataset(&cfg, &scenes, num, seed, &pool)?;
+            let episodes = sample_in_split(&cfg, &split, None, num, seed, &pool)?;
             let ds = Dataset {
                 version: 1,
                 scene_set: cfg.scenes.name.clone(),
@@ -356,6 +352,60 @@ fn generate_dataset<'py>(
         d.set_item(&ep.scene_id, c + 1)?;
     }
     Ok(d)
+}
+
+/// Episodes of `split` spread round-robin over its scenes, or all on scene `scene` (an index
+/// within the split).
+fn sample_in_split(
+    cfg: &EnvConfig,
+    split: &str,
+    scene: Option<usize>,
+    num: usize,
+    seed: u64,
+    pool: &ClipPool,
+) -> crate::Result<Vec<crate::episode::Episode>> {
+    if num == 0 {
+        return Err(SimError::argument("num", "expected at least 1 episode"));
+    }
+    let mut scenes = build_scenes(cfg, split)?;
+    if let Some(i) = scene {
+        if i >= scenes.len() {
+            return Err(SimError::argument(
+                "scene",
+                format!(
+                    "expected a scene index < {} in split {split}, got {i}",
+                    scenes.len()
+                ),
+            ));
+        }
+        scenes = vec![scenes.swap_remove(i)];
+    }
+    sample_dataset(cfg, &scenes, num, seed, pool)
+}
+
+/// Samples `num` episodes (as a JSON list) without writing a dataset: on scene index `scene`
+/// of the split if given, else round-robin over its scenes.
+#[pyfunction]
+#[pyo3(signature = (config_json, split, num, seed, class_ids, keep, num_classes, scene=None))]
+#[allow(clippy::too_many_arguments)]
+fn sample_episodes_json(
+    py: Python<'_>,
+    config_json: &str,
+    split: &str,
+    num: usize,
+    seed: u64,
+    class_ids: PyReadonlyArray1<'_, i64>,
+    keep: PyReadonlyArray1<'_, bool>,
+    num_classes: usize,
+    scene: Option<usize>,
+) -> PyResult<String> {
+    let cfg = EnvConfig::from_json(config_json).py_err()?;
+    let (_, pool) = clip_inputs(None, class_ids, keep, num_classes, 16000).py_err()?;
+    let eps = py
+        .detach(|| sample_in_split(&cfg, split, scene, num, seed, &pool))
+        .py_err()?;
+    serde_json::to_string(&eps)
+        .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(e.to_string()))
 }
 
 /// Loads a dataset file; returns its JSON text (validated).
@@ -388,6 +438,7 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(scene_set, m)?)?;
     m.add_function(wrap_pyfunction!(generate_dataset, m)?)?;
     m.add_function(wrap_pyfunction!(load_dataset_json, m)?)?;
+    m.add_function(wrap_pyfunction!(sample_episodes_json, m)?)?;
     m.add_function(wrap_pyfunction!(sensor_names, m)?)?;
     m.add_function(wrap_pyfunction!(default_config_json, m)?)?;
     m.add_function(wrap_pyfunction!(check_env_config, m)?)?;
