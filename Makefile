@@ -7,12 +7,16 @@ PY        := $(VENV)/bin/python
 WHEELS    ?= $(HOME)/.cache/savn/wheels
 DEPS_STAMP := $(VENV)/.deps-stamp
 BUILD_STAMP := $(VENV)/.build-stamp
+LINT_STAMP := $(VENV)/.lint-stamp
 RUST_SRC  := $(shell find crates -name '*.rs' -o -name Cargo.toml) Cargo.toml Cargo.lock pyproject.toml
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: setup run test lint rust-test py-test bench clean
+.PHONY: help setup run test lint fmt rust-test py-test bench clean
 
-setup: $(BUILD_STAMP)
+help: ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 12
+
+setup: $(BUILD_STAMP) ## .venv with every dependency and the Rust core built (release)
 
 $(DEPS_STAMP): pyproject.toml scripts/deps.py
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -29,28 +33,40 @@ $(BUILD_STAMP): $(DEPS_STAMP) $(RUST_SRC)
 	touch $@
 
 # The main job on embedded defaults (synthetic sound bank, procedural scenes; no download).
-run: setup
+run: setup ## set up, then the main job on embedded defaults
 	$(VENV)/bin/savn episodes generate --config configs/quickstart.yaml --split train --num 2000 --sources 3
 	$(VENV)/bin/savn episodes show runs/quickstart/episodes/train-2000x3.json.gz
 	$(VENV)/bin/savn viz scene --config configs/quickstart.yaml --dataset runs/quickstart/episodes/train-2000x3.json.gz --out runs/quickstart/viz/scene.png
 
-lint: setup
+# Lint needs only ruff (and cargo): no torch, no build of the extension.
+$(LINT_STAMP): pyproject.toml scripts/deps.py
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) scripts/deps.py --only ruff > $(VENV)/lint-requirements.txt
+	mkdir -p $(WHEELS)
+	$(PY) -m pip install -q --find-links $(WHEELS) -r $(VENV)/lint-requirements.txt
+	touch $@
+
+lint: $(LINT_STAMP) ## cargo fmt --check, clippy -D warnings, ruff check, ruff format --check
 	cargo fmt --all -- --check
 	cargo clippy --all-targets --all-features -- -D warnings
 	$(VENV)/bin/ruff check python tests scripts
 	$(VENV)/bin/ruff format --check python tests scripts
 
-rust-test:
+fmt: $(LINT_STAMP) ## format Rust and Python in place
+	cargo fmt --all
+	$(VENV)/bin/ruff format python tests scripts
+
+rust-test: ## cargo test
 	cargo test --workspace
 
-py-test: setup
+py-test: setup ## pytest (after building the extension)
 	$(VENV)/bin/python -m pytest tests
 
 # All tests: lint, Rust, Python. pytest exits 5 when it collects nothing, which fails here too.
-test: lint rust-test py-test
+test: lint rust-test py-test ## everything CI runs: lint, rust-test, py-test
 
-bench: setup
+bench: setup ## savn bench nav
 	$(VENV)/bin/savn bench nav
 
-clean:
+clean: ## remove .venv, target and runs
 	rm -rf $(VENV) target runs

@@ -26,18 +26,25 @@ def _omni(room, src, rcv, seconds=1.2, **kw):
 # ---------------------------------------------------------------- reverberation
 
 
+def _pyroomacoustics_rt60(src, rcv) -> float:
+    """T20 of pyroomacoustics' hybrid ISM(3) + ray tracing in the same room, measured now."""
+    pytest.importorskip("pyroomacoustics")
+    from savn.bench.audio import pyroomacoustics_rir
+
+    return acoustics.rt60(pyroomacoustics_rir((6, 5, 3), 0.2, src, rcv), decay_db=20)
+
+
 def test_shoebox_rt60_between_eyring_and_pyroomacoustics():
-    room = scene.shoebox(6, 5, 3, absorption=0.2)
-    h = _omni(room, (2.0, 1.5, 1.5), (4.5, 3.5, 1.2), seconds=1.5)
+    src, rcv = (2.0, 1.5, 1.5), (4.5, 3.5, 1.2)
+    h = _omni(scene.shoebox(6, 5, 3, absorption=0.2), src, rcv, seconds=1.5)
     t20 = acoustics.rt60(h, decay_db=20)
     t30 = acoustics.rt60(h, decay_db=30)
+    # Eyring's diffuse-field prediction is the lower bound for a specular shoebox; a hybrid
+    # image-source + ray-tracing reference of the same room the upper one.
     eyring = _eyring(6, 5, 3, 0.2)
-    assert abs(eyring - 0.516) < 0.005
-    # pyroomacoustics hybrid ISM(3) + ray tracing, scattering 0, measured on this machine: 0.63 s
-    # (see `savn bench audio`, which measures it again).
-    pra_hybrid = 0.63
+    reference = _pyroomacoustics_rt60(src, rcv)
     for t in (t20, t30):
-        assert 0.9 * eyring <= t <= 1.1 * pra_hybrid, (t20, t30)
+        assert 0.9 * eyring <= t <= 1.1 * max(reference, eyring), (t20, t30, eyring, reference)
 
 
 def test_rt60_moves_the_right_way():

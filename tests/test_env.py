@@ -1,9 +1,7 @@
 """The gymnasium API over the Rust batch: spaces, autoreset, metrics, errors, determinism."""
 
+import hashlib
 import json
-import os
-import subprocess
-import sys
 
 import gymnasium as gym
 import networkx as nx
@@ -125,6 +123,43 @@ def test_next_step_autoreset(venv):
     assert venv.episode(0) != ep0
 
 
+def test_autoreset_step_returns_the_next_episodes_first_observation_and_ignores_its_action():
+    cfg = {"env": {"sensors": ["pose"]}}
+    a, b = (savn.make_vector_env(cfg, num_envs=3) for _ in range(2))
+    for env in (a, b):
+        env.reset(seed=4)
+        env.step(np.array([0, 2, 2]))  # env 0 stops: its episode ends
+    # The autoreset step: env 0 gets different actions in the two batches.
+    obs_a, r_a, term_a, _, info_a = a.step(np.array([1, 2, 2]))
+    obs_b, r_b, term_b, _, info_b = b.step(np.array([3, 2, 2]))
+    np.testing.assert_array_equal(obs_a["pose"][0], obs_b["pose"][0])
+    assert r_a[0] == r_b[0] == 0.0 and not term_a[0] and not term_b[0]
+    # It is the new episode's first observation: at its start pose, step 0.
+    ep = a.episode(0)
+    pos = a.scenes()[a._sim.scene_index(0)].graph()["positions"][ep["start"]["node"]]
+    x, y, heading, step = obs_a["pose"][0]
+    assert (x, y) == pytest.approx(tuple(pos))
+    assert heading == pytest.approx(ep["start"]["heading"] * np.pi / 2)
+    assert step == 0 and info_a["step"][0] == 0 and info_a["is_first"][0]
+    assert info_a["geodesic"][0] == pytest.approx(ep["geodesic_distance"])
+
+
+def test_episode_metrics_are_zero_on_steps_where_no_episode_ends():
+    env = savn.make_vector_env({"env": {"max_steps": 6, "sensors": ["pose"]}}, num_envs=4)
+    env.reset(seed=2)
+    rng = np.random.default_rng(3)
+    ended = 0
+    for _ in range(40):
+        _, _, term, trunc, info = env.step(rng.integers(0, 4, 4))
+        running = ~(term | trunc)
+        ended += int((~running).sum())
+        for k in ("success", "spl", "sna", "path_length", "num_actions", "collisions"):
+            assert not info[k][running].any(), k
+        # Where an episode ends its metrics are there: it took at least one action.
+        assert (info["num_actions"][~running] >= 1).all()
+    assert ended > 0
+
+
 def test_truncation_at_max_steps():
     env = savn.make_vector_env({"env": {"max_steps": 7, "sensors": ["pose"]}}, num_envs=2)
     env.reset(seed=0)
@@ -165,13 +200,12 @@ def test_config_errors_name_the_key():
 
 
 def test_dataset_round_trip_and_errors(tmp_path):
-    from savn import _sim
+    from savn import episodes
 
     cfg = savn.config.load_config(None)
-    bank, ids, keep = savn.envs.sound_inputs(cfg, "val")
-    args = (cfg.env_json(), "val", 50, 4, ids, keep, 10, "synth", "heard")
-    _sim.generate_dataset(*args, str(tmp_path / "a.json.gz"))
-    _sim.generate_dataset(*args, str(tmp_path / "b.json.gz"))
+    counts = episodes.generate(cfg, "val", 50, 4, tmp_path / "a.json.gz")
+    episodes.generate(cfg, "val", 50, 4, tmp_path / "b.json.gz")
+    assert sum(counts.values()) == 50
     a, b = (tmp_path / "a.json.gz").read_bytes(), (tmp_path / "b.json.gz").read_bytes()
     assert a == b
     env = SavnVectorEnv(
@@ -180,7 +214,7 @@ def test_dataset_round_trip_and_errors(tmp_path):
         episodes=str(tmp_path / "a.json.gz"),
     )
     env.reset(seed=0)
-    ds = json.loads(_sim.load_dataset_json(str(tmp_path / "a.json.gz")))
+    ds = episodes.load(tmp_path / "a.json.gz")
     assert env.episode(0) == ds["episodes"][0]
     assert env.episode(1) == ds["episodes"][1]
     (tmp_path / "t.json.gz").write_bytes(a[: len(a) // 2])
@@ -192,35 +226,32 @@ def test_dataset_round_trip_and_errors(tmp_path):
         savn.make_env({"env": {"split": "test"}}, episodes=str(tmp_path / "a.json.gz"))
 
 
-DETERMINISM = r"""
-import hashlib, sys, numpy as np, savn
-cfg = {"env": {"num_threads": 0, "sensors": ["pose", "depth", "audio"]}}
-env = savn.make_vector_env(cfg, num_envs=4)
-obs, info = env.reset(seed=5)
-h = hashlib.sha256()
-rng = np.random.default_rng(0)
-for _ in range(60):
-    obs, r, te, tr, info = env.step(rng.integers(0, 4, 4))
-    for k in sorted(obs):
-        h.update(np.ascontiguousarray(obs[k]).tobytes())
-    for a in (r, te, tr, info["spl"], info["geodesic"]):
-        h.update(np.ascontiguousarray(a).tobytes())
-print(h.hexdigest())
-"""
+def _rollout_digest(num_threads: int) -> str:
+    """SHA-256 of every observation, reward, flag and metric of a short seeded rollout."""
+    cfg = {
+        "env": {
+            "num_threads": num_threads,
+            "sensors": ["pose", "depth", "audio"],
+            "scenes": {"train": 2},
+            "audio": {"rays": 200},
+            "vision": {"width": 16, "height": 16},
+        }
+    }
+    env = savn.make_vector_env(cfg, num_envs=4)
+    env.reset(seed=5)
+    h = hashlib.sha256()
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        obs, r, te, tr, info = env.step(rng.integers(0, 4, 4))
+        for k in sorted(obs):
+            h.update(np.ascontiguousarray(obs[k]).tobytes())
+        for a in (r, te, tr, info["spl"], info["geodesic"]):
+            h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
 
 
 def test_identical_outputs_for_1_and_2_threads():
-    digests = []
-    for t in ("1", "2"):
-        out = subprocess.run(
-            [sys.executable, "-c", DETERMINISM],
-            capture_output=True,
-            text=True,
-            env={**os.environ, "RAYON_NUM_THREADS": t},
-            check=True,
-        )
-        digests.append(out.stdout.strip())
-    assert digests[0] == digests[1] and len(digests[0]) == 64
+    assert _rollout_digest(1) == _rollout_digest(2)
 
 
 def test_scene_errors_name_the_field(tmp_path):

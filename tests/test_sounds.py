@@ -27,7 +27,7 @@ def _data_root() -> Path | None:
     cands = []
     if os.environ.get("SAVN_ESC50_DIR"):
         cands.append(Path(os.environ["SAVN_ESC50_DIR"]))
-    cands += [REPO / ".." / "shared" / "data", Path("/work/shared/data")]
+    cands.append(REPO / ".." / "shared" / "data")
     for c in cands:
         if (c / "esc50-16k" / "meta.csv").is_file() and (c / "esc50" / "meta.csv").is_file():
             return c.resolve()

@@ -13,6 +13,7 @@ from savn._sim import (
     ConfigError,
     DatasetError,
     InfeasibleError,
+    InternalError,
     SavnError,
     SceneError,
     VisionError,
@@ -27,6 +28,7 @@ __all__ = [
     "ConfigError",
     "DatasetError",
     "InfeasibleError",
+    "InternalError",
     "SavnError",
     "SceneError",
     "VisionError",
@@ -54,7 +56,7 @@ def make_vector_env(config=None, num_envs=4, episodes=None, overrides=()):
     return _make_vector_env(config, num_envs, episodes=episodes, overrides=overrides)
 
 
-_SUBMODULES = ("acoustics", "vision", "sounds", "envs", "config", "scene")
+_SUBMODULES = ("acoustics", "vision", "sounds", "envs", "config", "scene", "episodes")
 
 
 def __getattr__(name):

@@ -36,7 +36,7 @@ class AudioSettings:
     ism_order: int | None = None
     """Image-source order over walls, floor and ceiling (default 3)."""
     rays: int | None = None
-    """Rays traced per source for the late tail (default 4000; 0 = no tail)."""
+    """Rays traced per source for the late tail (default 2000; 0 = no tail)."""
     receiver_radius: float | None = None
     """Receiver sphere radius of the ray tracer in metres (default 0.5)."""
     ear_height: float | None = None
@@ -143,6 +143,108 @@ def field(scene, source_xyz: Sequence[float], settings: AudioSettings | None = N
     return _sim.acoustics_field(
         scene, _xyz("source_xyz", source_xyz), settings.to_json() if settings else None
     )
+
+
+def line_of_sight_itd(source_xyz, receiver_xyz, heading_rad: float, head_radius: float = 0.0875):
+    """Woodworth's interaural time difference (seconds, right ear behind left) for sound arriving
+    along the straight line from `source_xyz` to a head at `receiver_xyz` facing `heading_rad`:
+    the core's binaural model, without walls (what a listener would hear in free field)."""
+    return _sim.acoustics_line_of_sight_itd(
+        _xyz("source_xyz", source_xyz),
+        _xyz("receiver_xyz", receiver_xyz),
+        float(heading_rad),
+        float(head_radius),
+    )
+
+
+def test_clips() -> np.ndarray:
+    """Two 1 s test sounds, float32 [2, 16000]: a warbling harmonic tone and bursts of bright
+    noise (clear onsets). For listening checks and benchmarks."""
+    fs = SAMPLE_RATE
+    t = np.arange(fs) / fs
+    f = 440 * (1 + 0.05 * np.sin(2 * np.pi * 5 * t))
+    tone = sum(np.sin(2 * np.pi * k * np.cumsum(f) / fs) / k for k in range(1, 6))
+    tone *= 0.5 * (1 + np.sin(2 * np.pi * 2 * t))
+    rng = np.random.default_rng(0)
+    noise = rng.standard_normal(fs) * (np.sin(2 * np.pi * 3 * t) > 0.3)
+    noise = np.diff(noise, prepend=0.0)
+    clips = np.stack([tone / np.abs(tone).max(), noise / np.abs(noise).max()]) * 0.5
+    return clips.astype(np.float32)
+
+
+def gcc_phat_lag(left: np.ndarray, right: np.ndarray, max_lag: int = 12) -> float:
+    """Lag (seconds) of the right channel behind the left by GCC-PHAT cross-correlation, which
+    weights all frequencies equally and so locks onto the first (direct or diffracted) arrival
+    rather than onto the reverberation. `max_lag` bounds the search in samples (a head of
+    8.75 cm gives |ITD| <= 0.66 ms, 10.5 samples)."""
+    n = len(left)
+    x = np.fft.rfft(right, 2 * n) * np.conj(np.fft.rfft(left, 2 * n))
+    xc = np.fft.irfft(x / np.maximum(np.abs(x), 1e-12))
+    xc = np.concatenate([xc[-n:], xc[:n]])
+    k = int(np.argmax(xc[n - max_lag : n + max_lag])) + n - max_lag
+    return (k - n) / SAMPLE_RATE
+
+
+@dataclasses.dataclass(frozen=True)
+class ListenStep:
+    """One step of `listen_along_path`."""
+
+    node: int
+    heading_rad: float
+    target_azimuth_rad: float
+    """Direction of the target relative to the heading (straight line; left positive)."""
+    target_itd: float
+    """Measured ITD (s) of the target alone, first 10 ms after its onset (precedence)."""
+    line_of_sight_itd: float
+    """Woodworth's ITD (s) for the straight line to the target (differs via a door)."""
+    level_difference_db: float
+    """Left minus right level of the whole mixture (dB)."""
+
+
+def listen_along_path(scene, steps: int, height: float = 1.5, progress: bool = True):
+    """What the agent hears walking the core's shortest path from node 0 to the farthest
+    reachable node (the target, playing noise bursts) with a distractor (a tone) halfway along
+    it: (binaural audio float32 [steps * 16000, 2], one `ListenStep` per step)."""
+    from tqdm import tqdm
+
+    from savn.vision import farthest_node, path_poses
+
+    start = 0
+    target = farthest_node(scene, start)
+    geo = scene.geodesic_from(start)
+    reach = np.flatnonzero(np.isfinite(geo))
+    distractor = int(reach[np.argmin(np.abs(geo[reach] - geo[target] / 2))])
+    full = scene.shortest_path(start, target)
+    path = full[: max(1, steps)]
+    poses = path_poses(scene, full)[: len(path)]
+    pos = scene.graph()["positions"]
+    clips = test_clips()[::-1].copy()  # target: noise bursts; distractor: tone
+    srcs = np.array([[*pos[target], height], [*pos[distractor], height]])
+    audio, rows = [], []
+    for node, (x, y, heading) in zip(
+        tqdm(path, desc="listen", unit="step", disable=not progress), poses, strict=True
+    ):
+        ear = (x, y, height)
+        w = mix(scene, srcs, clips, ear, heading)
+        audio.append(w.T)
+        rel = srcs[0, :2] - (x, y)
+        az = (np.arctan2(-rel[0], rel[1]) - heading + np.pi) % (2 * np.pi) - np.pi
+        lvl = 10 * np.log10(np.mean(w[0] ** 2) / max(np.mean(w[1] ** 2), 1e-20))
+        tw = mix(scene, srcs[:1], clips[:1], ear, heading)
+        env = np.abs(tw).max(axis=0)
+        on = int(np.argmax(env > 0.2 * env.max()))
+        win = slice(max(on - 32, 0), on + 128)
+        rows.append(
+            ListenStep(
+                node=int(node),
+                heading_rad=float(heading),
+                target_azimuth_rad=float(az),
+                target_itd=gcc_phat_lag(tw[0, win], tw[1, win]),
+                line_of_sight_itd=line_of_sight_itd(srcs[0], ear, heading),
+                level_difference_db=float(lvl),
+            )
+        )
+    return np.concatenate(audio).astype(np.float32), rows
 
 
 def schroeder_db(h: np.ndarray) -> np.ndarray:

@@ -23,9 +23,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
-from savn import _sim
-from savn._sim import ActionError
-from savn.config import Config, load_config
+from savn import ActionError, _sim
+from savn.config import Config, default_env, load_config
 
 ACTIONS = ("stop", "move_forward", "turn_left", "turn_right")
 
@@ -37,6 +36,18 @@ def _bank(spec: str, path: str | None, seed: int):
     return sounds.get_bank(spec, path, seed=seed)
 
 
+@functools.lru_cache(maxsize=4)
+def _core_bank(spec: str, path: str | None, seed: int, with_clips: bool):
+    bank = _bank(spec, path, seed)
+    clips = np.ascontiguousarray(bank.clips, dtype=np.float32) if with_clips else None
+    return _sim.SoundBank(
+        np.ascontiguousarray(bank.class_ids, dtype=np.int64),
+        len(bank.classes),
+        clips=clips,
+        sample_rate=int(bank.sample_rate),
+    )
+
+
 def sound_inputs(cfg: Config, split: str):
     """(bank, class_ids, keep mask) of the configured sound bank for a scene split. Banks are
     cached per process (the synthetic bank takes a second or two to synthesise)."""
@@ -44,6 +55,23 @@ def sound_inputs(cfg: Config, split: str):
     keep = np.zeros(len(bank.class_ids), dtype=bool)
     keep[bank.split_indices(cfg.sounds.split, split)] = True
     return bank, np.ascontiguousarray(bank.class_ids, dtype=np.int64), keep
+
+
+def core_bank(cfg: Config, with_clips: bool = True):
+    """The configured bank as the core's `SoundBank` (validated once, cached per process);
+    `with_clips=False` hands over the labels only (for sampling episodes)."""
+    return _core_bank(cfg.sounds.bank, cfg.sounds.path, cfg.sounds.seed, with_clips)
+
+
+def env_value(cfg: Config, key: str):
+    """An env field (dotted, e.g. `episode.num_sources`) as the core resolves it: the config's
+    value, else the core's default (defaults live in the core only)."""
+    cur: Any = cfg.env
+    dflt: Any = default_env()
+    for k in key.split("."):
+        dflt = dflt[k]
+        cur = cur.get(k) if isinstance(cur, dict) else None
+    return dflt if cur is None else cur
 
 
 def _sensor_space(name: str, shape, dtype: str, low: float, high: float) -> spaces.Box:
@@ -66,17 +94,13 @@ class SavnVectorEnv(gym.vector.VectorEnv):
         overrides: tuple | list = (),
     ):
         self.config = load_config(config, overrides)
-        split = self.config.env.get("split", "train")
-        self.bank, class_ids, keep = sound_inputs(self.config, split)
+        self.bank, _, keep = sound_inputs(self.config, env_value(self.config, "split"))
         self.classes = list(self.bank.classes)
         self._sim = _sim.BatchSim(
             self.config.env_json(),
             int(num_envs),
-            class_ids,
+            core_bank(self.config),
             keep,
-            len(self.classes),
-            clips=np.ascontiguousarray(self.bank.clips, dtype=np.float32),
-            sample_rate=int(self.bank.sample_rate),
             episodes=None if episodes is None else str(episodes),
         )
         self.num_envs = self._sim.num_envs

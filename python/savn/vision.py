@@ -55,6 +55,13 @@ def shortest_path(scene, start: int, goal: int) -> list[int]:
     return list(path)
 
 
+def farthest_node(scene, start: int) -> int:
+    """The node reachable from `start` with the largest geodesic distance to it."""
+    d = scene.geodesic_from(int(start))
+    d[~np.isfinite(d)] = -1
+    return int(np.argmax(d))
+
+
 def path_poses(scene, path: list[int]) -> np.ndarray:
     """[N, 3] (x, y, heading) along `path`: at each node, facing the next one (the last node
     keeps the previous heading)."""
@@ -97,6 +104,7 @@ def frames_along_path(
 __all__ = [
     "Renderer",
     "SEMANTIC_CLASSES",
+    "farthest_node",
     "frames_along_path",
     "heading_towards",
     "path_poses",

@@ -4,65 +4,51 @@ use std::sync::Arc;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use savn_sim::acoustics::binaural::{BandKernels, TailNoise};
-use savn_sim::acoustics::engine::{
-    render_rir, rir_points, Engine, Mixture, SceneAcoustics, SourceTrace,
-};
-use savn_sim::acoustics::AudioConfig;
+use savn_sim::acoustics::engine::{render_rir, rir_points, SceneAcoustics, SourceTrace};
+use savn_sim::acoustics::{AudioConfig, AudioOutput, Engine, Listener, Mixture};
 use savn_sim::dsp::{Plans, SPEC_LEN, WAVE_LEN};
 use savn_sim::episode::Source;
 use savn_sim::nav::{NavConfig, NavGraph};
+use savn_sim::resources::{ClipBank, SceneEntry};
 use savn_sim::scene::generate::{generate, LayoutKind};
 use savn_sim::scene::Scene;
-use savn_sim::sensors::{ClipBank, SceneEntry};
 
 fn bench_audio(c: &mut Criterion) {
     let scene = generate(LayoutKind::Apartment, 0, "bench").unwrap();
     let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
-    let entry = SceneEntry { scene, graph };
+    let entry = Arc::new(SceneEntry { scene, graph });
     let clips: Vec<f32> = (0..2 * WAVE_LEN)
         .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
         .collect();
-    let bank = Arc::new(ClipBank {
-        clips,
-        clip_len: WAVE_LEN,
-        class_of_clip: vec![0, 1],
-        num_classes: 2,
-        sample_rate: 16000,
-    });
-    let engine = Engine::new(&AudioConfig::default(), 1, bank).unwrap();
+    let bank = Arc::new(ClipBank::new(clips, WAVE_LEN, &[0, 1], 2, 16000).unwrap());
+    let engine = Engine::new(&AudioConfig::default(), vec![entry.clone()], bank).unwrap();
     let src = |node: u32, clip: u32| Source::on_node(&entry.graph, node, 1.5, clip, clip);
     let sources = vec![src(3, 0), src(40, 1)];
-    let mut dsp = engine.plans.scratch();
-    let mut wave = vec![0f32; 2 * WAVE_LEN];
-    let mut spec = vec![0f32; 2 * SPEC_LEN];
-    let step = |dsp: &mut _, wave: &mut Vec<f32>, spec: &mut Vec<f32>| {
-        engine
-            .step_waveform(0, &entry, &sources, 0, 20, 1, Mixture::All, dsp, wave)
-            .unwrap();
-        for ear in 0..2 {
-            engine
-                .plans
-                .spectrogram(
-                    &wave[ear * WAVE_LEN..(ear + 1) * WAVE_LEN],
-                    &mut spec[ear * SPEC_LEN..(ear + 1) * SPEC_LEN],
-                    dsp,
-                )
-                .unwrap();
-        }
+    let listener = Listener {
+        scene: 0,
+        sources: &sources,
+        target: 0,
+        node: 20,
+        heading: 1,
     };
-    step(&mut dsp, &mut wave, &mut spec); // warm the cache
+    let mut scratch = engine.scratch();
+    let mut spec = vec![0f32; 2 * SPEC_LEN];
+    let spectrogram = AudioOutput::Spectrogram(Mixture::All);
+    let mut step = |spec: &mut Vec<f32>| {
+        engine
+            .render(&listener, spectrogram, &mut scratch, spec)
+            .unwrap()
+    };
+    step(&mut spec); // warm the cache
     c.bench_function("step_audio_2_sources_cached", |b| {
-        b.iter(|| step(&mut dsp, &mut wave, &mut spec))
+        b.iter(|| step(&mut spec))
     });
+    let wave = vec![0.25f32; WAVE_LEN];
     let plans = Plans::new(WAVE_LEN, 8000);
     let mut s = plans.scratch();
     let mut out = vec![0f32; SPEC_LEN];
     c.bench_function("spectrogram_one_ear", |b| {
-        b.iter(|| {
-            plans
-                .spectrogram(&wave[..WAVE_LEN], &mut out, &mut s)
-                .unwrap()
-        })
+        b.iter(|| plans.spectrogram(&wave, &mut out, &mut s).unwrap())
     });
     let room = Scene::shoebox(6.0, 5.0, 3.0, 0.2, 0.0).unwrap();
     let cfg = AudioConfig {
@@ -82,7 +68,7 @@ fn bench_audio(c: &mut Criterion) {
 fn bench_uncached_pose(c: &mut Criterion) {
     let scene = generate(LayoutKind::Apartment, 0, "bench").unwrap();
     let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
-    let entry = SceneEntry { scene, graph };
+    let entry = Arc::new(SceneEntry { scene, graph });
     let cfg = AudioConfig::default();
     let n = entry.graph.num_nodes() as u32;
     let receivers: Vec<[f64; 3]> = entry
@@ -146,27 +132,27 @@ fn bench_uncached_pose(c: &mut Criterion) {
     let clips: Vec<f32> = (0..WAVE_LEN)
         .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
         .collect();
-    let bank = Arc::new(ClipBank {
-        clips,
-        clip_len: WAVE_LEN,
-        class_of_clip: vec![0],
-        num_classes: 1,
-        sample_rate: 16000,
-    });
+    let bank = Arc::new(ClipBank::new(clips, WAVE_LEN, &[0], 1, 16000).unwrap());
     let sources = vec![Source {
         node: 3,
         position: source,
         class_id: 0,
         clip_id: 0,
     }];
-    let mut wave = vec![0f32; 2 * WAVE_LEN];
     let mut out = vec![0f32; 2 * SPEC_LEN];
+    let spectrogram = AudioOutput::Spectrogram(Mixture::All);
+    let at = |node: u32, heading: u8| Listener {
+        scene: 0,
+        sources: &sources,
+        target: 0,
+        node,
+        heading,
+    };
     let fresh = || {
-        let e = Engine::new(&cfg, 1, bank.clone()).unwrap();
-        let mut d = e.plans.scratch();
-        let mut w = vec![0f32; 2 * WAVE_LEN];
-        e.step_waveform(0, &entry, &sources, 0, 0, 0, Mixture::All, &mut d, &mut w)
-            .unwrap();
+        let e = Engine::new(&cfg, vec![entry.clone()], bank.clone()).unwrap();
+        let mut d = e.scratch();
+        let mut o = vec![0f32; 2 * SPEC_LEN];
+        e.render(&at(0, 0), spectrogram, &mut d, &mut o).unwrap();
         (e, d)
     };
     let (mut e, mut d) = fresh();
@@ -193,43 +179,14 @@ fn bench_uncached_pose(c: &mut Criterion) {
                     pose += 1;
                     if headings && heading == 0 {
                         // Untimed: brings the node's arrivals into the cache.
-                        e.step_waveform(
-                            0,
-                            &entry,
-                            &sources,
-                            0,
-                            node,
-                            0,
-                            Mixture::All,
-                            &mut d,
-                            &mut wave,
-                        )
-                        .unwrap();
+                        e.render(&at(node, 0), spectrogram, &mut d, &mut out)
+                            .unwrap();
                         pose += 1;
                     }
                     let heading = if headings && heading == 0 { 1 } else { heading };
                     let t0 = std::time::Instant::now();
-                    e.step_waveform(
-                        0,
-                        &entry,
-                        &sources,
-                        0,
-                        node,
-                        heading,
-                        Mixture::All,
-                        &mut d,
-                        &mut wave,
-                    )
-                    .unwrap();
-                    for ear in 0..2 {
-                        e.plans
-                            .spectrogram(
-                                &wave[ear * WAVE_LEN..(ear + 1) * WAVE_LEN],
-                                &mut out[ear * SPEC_LEN..(ear + 1) * SPEC_LEN],
-                                &mut d,
-                            )
-                            .unwrap();
-                    }
+                    e.render(&at(node, heading), spectrogram, &mut d, &mut out)
+                        .unwrap();
                     total += t0.elapsed();
                 }
                 total

@@ -6,8 +6,8 @@ use savn_sim::batch::{build_scenes, Batch, EpisodeSource};
 use savn_sim::config::EnvConfig;
 use savn_sim::episode::ClipPool;
 use savn_sim::nav::NavGraph;
+use savn_sim::resources::ClipBank;
 use savn_sim::scene::generate::{generate, LayoutKind};
-use savn_sim::sensors::ClipBank;
 
 fn bench_nav(c: &mut Criterion) {
     let scene = generate(LayoutKind::Apartment, 1, "bench").unwrap();

@@ -5,7 +5,8 @@
 //! Determinism: env slot `i` owns the RNG `(seed, i)`, sensors are pure, and every output is
 //! written to the slot's own rows, so results are bit-identical for any thread count.
 
-use std::any::Any;
+use std::collections::BTreeMap;
+use std::path::Path;
 use std::sync::Arc;
 
 use rand::Rng;
@@ -14,13 +15,11 @@ use rayon::prelude::*;
 
 use crate::config::{EnvConfig, EpisodeOrder};
 use crate::env::{EnvState, EpisodeMetrics, StepResult};
-use crate::episode::{sample_episode, ClipPool, Episode};
+use crate::episode::{sample_episode, ClipPool, Dataset, Episode};
 use crate::error::{Result, SimError};
 use crate::nav::{NavGraph, NUM_ACTIONS};
-use crate::sensors::{
-    build_sensor, ClipBank, DType, Resources, SceneEntry, Sensor, SensorContext, SensorOut,
-    SensorSpec,
-};
+use crate::resources::{ClipBank, Resources, SceneEntry};
+use crate::sensors::{DType, GroupScratch, SensorContext, SensorGroup, SensorOut, SensorSpec};
 use crate::util::rng_from;
 
 /// Where episodes come from.
@@ -63,10 +62,25 @@ pub enum ObsBuf {
     U8(Vec<u8>),
 }
 
+impl ObsBuf {
+    fn zeros(dtype: DType, n: usize) -> ObsBuf {
+        match dtype {
+            DType::F32 => ObsBuf::F32(vec![0.0; n]),
+            DType::U8 => ObsBuf::U8(vec![0; n]),
+        }
+    }
+    fn len(&self) -> usize {
+        match self {
+            ObsBuf::F32(v) => v.len(),
+            ObsBuf::U8(v) => v.len(),
+        }
+    }
+}
+
 struct Slot {
     state: EnvState,
     rng: ChaCha8Rng,
-    scratch: Vec<Box<dyn Any + Send>>,
+    scratch: GroupScratch,
     /// Next dataset position for sequential order.
     cursor: usize,
 }
@@ -82,8 +96,10 @@ struct Row {
 /// A batch of environments.
 pub struct Batch {
     cfg: EnvConfig,
+    /// The run seed: `cfg.seed`, or the last `reset(Some(seed))` (the config is never written).
+    seed: u64,
     res: Arc<Resources>,
-    sensors: Vec<Box<dyn Sensor>>,
+    sensors: SensorGroup,
     source: EpisodeSource,
     slots: Vec<Slot>,
     pool: rayon::ThreadPool,
@@ -108,24 +124,12 @@ impl Batch {
         if scenes.is_empty() {
             return Err(SimError::config("scenes", "expected at least one scene"));
         }
-        if bank.num_clips() > 0 {
-            bank.validate()?;
-        }
-        let num_classes = bank.num_classes.max(1);
+        let num_classes = bank.num_classes().max(1);
         match &source {
             EpisodeSource::Sample(pool) => {
                 cfg.episode.check(pool.usable_classes().len())?;
-                for (c, clips) in pool.by_class.iter().enumerate() {
-                    if let Some(&bad) = clips.iter().find(|&&id| {
-                        bank.num_clips() > 0
-                            && (id as usize >= bank.num_clips()
-                                || bank.class_of_clip[id as usize] as usize != c)
-                    }) {
-                        return Err(SimError::audio(
-                            "clip_pool",
-                            format!("clip {bad} listed under class {c} is not a clip of that class in the bank"),
-                        ));
-                    }
+                if bank.num_clips() > 0 {
+                    bank.check_pool(pool)?;
                 }
             }
             EpisodeSource::Fixed(eps) => {
@@ -144,27 +148,18 @@ impl Batch {
             }
         }
         let res = Arc::new(Resources { scenes, bank });
-        let sensors = cfg
-            .sensors
-            .iter()
-            .map(|name| build_sensor(name, &cfg, &res))
-            .collect::<Result<Vec<_>>>()?;
+        let sensors = SensorGroup::new(&cfg, &res)?;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(cfg.num_threads)
             .thread_name(|i| format!("savn-batch-{i}"))
             .build()
             .map_err(|e| SimError::Internal(format!("thread pool: {e}")))?;
         let obs = sensors
-            .iter()
-            .map(|s| {
-                let n = s.spec().len() * num_envs;
-                match s.spec().dtype {
-                    DType::F32 => ObsBuf::F32(vec![0.0; n]),
-                    DType::U8 => ObsBuf::U8(vec![0; n]),
-                }
-            })
+            .specs()
+            .map(|s| ObsBuf::zeros(s.dtype, s.len() * num_envs))
             .collect();
         let mut batch = Batch {
+            seed: cfg.seed,
             cfg,
             res,
             sensors,
@@ -175,11 +170,12 @@ impl Batch {
             info: Info::default(),
             num_classes,
         };
-        let seed = batch.cfg.seed;
+        let seed = batch.seed;
         for i in 0..num_envs {
             let mut rng = rng_from(&[seed, i as u64]);
             let (si, ep) = next_episode(
                 &batch.cfg,
+                seed,
                 &batch.res,
                 &batch.source,
                 num_envs,
@@ -188,7 +184,7 @@ impl Batch {
                 &mut 0,
             )?;
             let state = EnvState::reset(si, &batch.res.scenes[si].graph, ep)?;
-            let scratch = batch.sensors.iter().map(|s| s.new_scratch()).collect();
+            let scratch = batch.sensors.new_scratch();
             batch.slots.push(Slot {
                 state,
                 rng,
@@ -237,13 +233,31 @@ impl Batch {
     }
     /// The sensors' specs, in config order (row-aligned with [`Batch::observations`]).
     pub fn specs(&self) -> impl Iterator<Item = &SensorSpec> + '_ {
-        self.sensors.iter().map(|s| s.spec())
+        self.sensors.specs()
     }
+    /// The batch's sensors (and the engine and renderer they share).
+    pub fn sensors(&self) -> &SensorGroup {
+        &self.sensors
+    }
+    /// The run seed episodes are sampled from.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+    /// The observations of the last call, one `[N, ...shape]` buffer per sensor.
     pub fn observations(&self) -> &[ObsBuf] {
         &self.obs
     }
+    /// Moves the observations of the last call out (no copy), leaving the batch to allocate
+    /// fresh buffers on its next call: how the bindings hand them to numpy.
+    pub fn take_observations(&mut self) -> Vec<ObsBuf> {
+        std::mem::take(&mut self.obs)
+    }
     pub fn info(&self) -> &Info {
         &self.info
+    }
+    /// Moves the info of the last call out (no copy); the next call allocates anew.
+    pub fn take_info(&mut self) -> Info {
+        std::mem::take(&mut self.info)
     }
     /// The episode env `i` is playing.
     pub fn episode(&self, i: usize) -> Result<&Episode> {
@@ -272,7 +286,7 @@ impl Batch {
     /// episode); without one, the RNGs continue, so successive resets give new episodes.
     pub fn reset(&mut self, seed: Option<u64>) -> Result<()> {
         if let Some(seed) = seed {
-            self.cfg.seed = seed;
+            self.seed = seed;
             for (i, slot) in self.slots.iter_mut().enumerate() {
                 slot.rng = rng_from(&[seed, i as u64]);
                 slot.cursor = 0;
@@ -304,11 +318,27 @@ impl Batch {
     }
 
     fn run(&mut self, actions: Option<&[i64]>, n: usize) -> Result<()> {
+        if self.info.reward.len() != n {
+            self.resize_info();
+        }
+        if self.obs.len() != self.sensors.len()
+            || self
+                .obs
+                .iter()
+                .zip(self.sensors.specs())
+                .any(|(b, s)| b.len() != s.len() * n)
+        {
+            self.obs = self
+                .sensors
+                .specs()
+                .map(|s| ObsBuf::zeros(s.dtype, s.len() * n))
+                .collect();
+        }
         // One row of every sensor buffer per env.
         let mut rows: Vec<Vec<SensorOut<'_>>> =
             (0..n).map(|_| Vec::with_capacity(self.obs.len())).collect();
-        for (buf, s) in self.obs.iter_mut().zip(&self.sensors) {
-            let len = s.spec().len();
+        for (buf, s) in self.obs.iter_mut().zip(self.sensors.specs()) {
+            let len = s.len();
             match buf {
                 ObsBuf::F32(v) => {
                     for (r, c) in rows.iter_mut().zip(v.chunks_mut(len)) {
@@ -322,7 +352,8 @@ impl Batch {
                 }
             }
         }
-        let (cfg, res, source, sensors) = (&self.cfg, &self.res, &self.source, &self.sensors);
+        let (cfg, seed, res, source, sensors) =
+            (&self.cfg, self.seed, &self.res, &self.source, &self.sensors);
         let results: Vec<Result<Row>> = self.pool.install(|| {
             self.slots
                 .par_iter_mut()
@@ -335,8 +366,16 @@ impl Batch {
                         Some(_) => slot.state.done,
                     };
                     if restart {
-                        let (si, ep) =
-                            next_episode(cfg, res, source, n, &mut slot.rng, i, &mut slot.cursor)?;
+                        let (si, ep) = next_episode(
+                            cfg,
+                            seed,
+                            res,
+                            source,
+                            n,
+                            &mut slot.rng,
+                            i,
+                            &mut slot.cursor,
+                        )?;
                         slot.state.restart(si, &res.scenes[si].graph, ep)?;
                         row.first = true;
                     } else {
@@ -355,10 +394,7 @@ impl Batch {
                         pose: slot.state.pose,
                         step: slot.state.step,
                     };
-                    for ((s, scratch), out) in sensors.iter().zip(slot.scratch.iter_mut()).zip(outs)
-                    {
-                        s.observe(&ctx, scratch.as_mut(), out)?;
-                    }
+                    sensors.observe(&ctx, &mut slot.scratch, outs)?;
                     Ok(row)
                 })
                 .collect()
@@ -404,9 +440,7 @@ pub fn check_episode(ep: &Episode, graph: &NavGraph, bank: &ClipBank) -> Result<
         return Ok(());
     }
     for s in &ep.sources {
-        let ok = (s.clip_id as usize) < bank.num_clips()
-            && bank.class_of_clip[s.clip_id as usize] == s.class_id;
-        if !ok {
+        if bank.class_of(s.clip_id) != Some(s.class_id) {
             return Err(SimError::argument(
                 "episode.sources.clip_id",
                 format!(
@@ -423,8 +457,10 @@ pub fn check_episode(ep: &Episode, graph: &NavGraph, bank: &ClipBank) -> Result<
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
 fn next_episode(
     cfg: &EnvConfig,
+    seed: u64,
     res: &Resources,
     source: &EpisodeSource,
     num_envs: usize,
@@ -441,7 +477,7 @@ fn next_episode(
                 &entry.graph,
                 &entry.scene.id,
                 si as u64,
-                cfg.seed,
+                seed,
                 index,
                 &cfg.episode,
                 pool,
@@ -480,6 +516,117 @@ pub fn build_scenes(cfg: &EnvConfig, split: &str) -> Result<Vec<Arc<SceneEntry>>
             Ok(Arc::new(SceneEntry { scene, graph }))
         })
         .collect()
+}
+
+/// Where a batch over `scenes` (the scenes of `cfg.split`) gets its episodes: the dataset file
+/// `episodes` (which must be of that split and scene set) or, without one, sampled from `pool`.
+pub fn episode_source(
+    cfg: &EnvConfig,
+    scenes: &[Arc<SceneEntry>],
+    episodes: Option<&Path>,
+    pool: ClipPool,
+) -> Result<EpisodeSource> {
+    let Some(path) = episodes else {
+        return Ok(EpisodeSource::Sample(pool));
+    };
+    let ds = Dataset::load(path)?;
+    if ds.split != cfg.split || ds.scene_seed != cfg.scenes.seed {
+        return Err(SimError::Dataset {
+            path: path.to_path_buf(),
+            reason: format!(
+                "made for split `{}` of scene seed {}, but the config asks for split `{}` of scene seed {}",
+                ds.split, ds.scene_seed, cfg.split, cfg.scenes.seed
+            ),
+        });
+    }
+    let origin = path.display().to_string();
+    Ok(EpisodeSource::Fixed(resolve_episodes(
+        ds.episodes,
+        scenes,
+        &origin,
+    )?))
+}
+
+impl Batch {
+    /// A batch of `num_envs` envs as a config describes it: the scenes of `cfg.split`, episodes
+    /// from the dataset file `episodes` or sampled from the clips of `bank` flagged in `keep`.
+    pub fn from_config(
+        cfg: EnvConfig,
+        bank: Arc<ClipBank>,
+        keep: &[bool],
+        episodes: Option<&Path>,
+        num_envs: usize,
+    ) -> Result<Batch> {
+        cfg.check()?;
+        let pool = bank.pool(keep)?;
+        let scenes = build_scenes(&cfg, &cfg.split)?;
+        let source = episode_source(&cfg, &scenes, episodes, pool)?;
+        Batch::new(cfg, scenes, bank, source, num_envs)
+    }
+}
+
+/// `num` episodes of `split`, spread round-robin over its scenes, or all on scene `scene` (an
+/// index within the split).
+pub fn sample_episodes(
+    cfg: &EnvConfig,
+    split: &str,
+    scene: Option<usize>,
+    num: usize,
+    seed: u64,
+    pool: &ClipPool,
+) -> Result<Vec<Episode>> {
+    if num == 0 {
+        return Err(SimError::argument("num", "expected at least 1 episode"));
+    }
+    let mut scenes = build_scenes(cfg, split)?;
+    if let Some(i) = scene {
+        if i >= scenes.len() {
+            return Err(SimError::argument(
+                "scene",
+                format!(
+                    "expected a scene index < {} in split {split}, got {i}",
+                    scenes.len()
+                ),
+            ));
+        }
+        scenes = vec![scenes.swap_remove(i)];
+    }
+    sample_dataset(cfg, &scenes, num, seed, pool)
+}
+
+/// The dataset of `num` episodes of `split` (round-robin over its scenes) drawn from `pool`,
+/// with the provenance a dataset file records (`sound_bank`, `sound_split` name the clips).
+pub fn generate_dataset(
+    cfg: &EnvConfig,
+    split: &str,
+    num: usize,
+    seed: u64,
+    pool: &ClipPool,
+    sound_bank: &str,
+    sound_split: &str,
+) -> Result<Dataset> {
+    let episodes = sample_episodes(cfg, split, None, num, seed, pool)?;
+    Ok(Dataset {
+        version: 1,
+        scene_set: cfg.scenes.name.clone(),
+        scene_seed: cfg.scenes.seed,
+        split: split.to_string(),
+        sound_bank: sound_bank.to_string(),
+        sound_split: sound_split.to_string(),
+        seed,
+        num_sources: cfg.episode.num_sources,
+        min_spacing: cfg.episode.min_spacing,
+        episodes,
+    })
+}
+
+/// The number of episodes of `episodes` on each scene id.
+pub fn episodes_per_scene(episodes: &[Episode]) -> BTreeMap<String, usize> {
+    let mut counts = BTreeMap::new();
+    for ep in episodes {
+        *counts.entry(ep.scene_id.clone()).or_insert(0) += 1;
+    }
+    counts
 }
 
 /// Matches dataset episodes to the scenes they name.

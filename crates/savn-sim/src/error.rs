@@ -1,5 +1,5 @@
 //! The one error type of the core. Every input error names the thing at fault and what was
-//! expected; `python.rs` maps each variant family to one Python exception class.
+//! expected; `python/mod.rs` maps each variant family to one Python exception class.
 
 use std::path::PathBuf;
 

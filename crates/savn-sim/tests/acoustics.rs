@@ -2,14 +2,14 @@
 
 use std::sync::Arc;
 
-use savn_sim::acoustics::engine::{rir_points, Engine, Mixture};
-use savn_sim::acoustics::{AudioConfig, SPEED_OF_SOUND};
+use savn_sim::acoustics::engine::rir_points;
+use savn_sim::acoustics::{AudioConfig, AudioOutput, Engine, Listener, SPEED_OF_SOUND};
 use savn_sim::dsp::WAVE_LEN;
 use savn_sim::episode::Source;
 use savn_sim::nav::{NavConfig, NavGraph};
+use savn_sim::resources::{ClipBank, SceneEntry};
 use savn_sim::scene::generate::{generate, LayoutKind};
 use savn_sim::scene::Scene;
-use savn_sim::sensors::{ClipBank, SceneEntry};
 
 fn energy(x: &[f32]) -> f64 {
     x.iter().map(|&v| f64::from(v).powi(2)).sum()
@@ -93,24 +93,21 @@ fn reverberant_energy_matches_the_diffuse_field() {
     );
 }
 
-fn bank() -> Arc<ClipBank> {
-    let clips: Vec<f32> = (0..3 * WAVE_LEN)
+fn clip_samples() -> Vec<f32> {
+    (0..3 * WAVE_LEN)
         .map(|i| (((i * 7919) % 1000) as f32 / 1000.0 - 0.5) * ((i / WAVE_LEN) as f32 + 1.0))
-        .collect();
-    Arc::new(ClipBank {
-        clips,
-        clip_len: WAVE_LEN,
-        class_of_clip: vec![0, 1, 2],
-        num_classes: 3,
-        sample_rate: 16000,
-    })
+        .collect()
+}
+
+fn bank() -> Arc<ClipBank> {
+    Arc::new(ClipBank::new(clip_samples(), WAVE_LEN, &[0, 1, 2], 3, 16000).unwrap())
 }
 
 #[test]
 fn step_audio_is_deterministic_across_threads_and_cache_states() {
     let scene = generate(LayoutKind::Apartment, 5, "apt").unwrap();
     let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
-    let entry = SceneEntry { scene, graph };
+    let entry = Arc::new(SceneEntry { scene, graph });
     let n = entry.graph.num_nodes() as u32;
     let cfg = AudioConfig {
         rays: 300,
@@ -128,7 +125,7 @@ fn step_audio_is_deterministic_across_threads_and_cache_states() {
         })
         .collect();
     let run = |threads: usize| -> Vec<Vec<f32>> {
-        let engine = Engine::new(&cfg, 1, bank()).unwrap();
+        let engine = Engine::new(&cfg, vec![entry.clone()], bank()).unwrap();
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
@@ -138,10 +135,17 @@ fn step_audio_is_deterministic_across_threads_and_cache_states() {
             poses
                 .par_iter()
                 .map(|(s, r, h)| {
-                    let mut dsp = engine.plans.scratch();
+                    let mut scratch = engine.scratch();
                     let mut w = vec![0f32; 2 * WAVE_LEN];
+                    let l = Listener {
+                        scene: 0,
+                        sources: s,
+                        target: 0,
+                        node: *r,
+                        heading: *h,
+                    };
                     engine
-                        .step_waveform(0, &entry, s, 0, *r, *h, Mixture::All, &mut dsp, &mut w)
+                        .render(&l, AudioOutput::Waveform, &mut scratch, &mut w)
                         .unwrap();
                     w
                 })
@@ -169,22 +173,21 @@ fn bad_input_is_an_error_not_a_panic() {
         cache_bytes: 0,
         ..AudioConfig::default()
     };
-    let e = Engine::new(&zero, 1, bank()).unwrap_err();
+    let graph = NavGraph::build(&room, &NavConfig::default()).unwrap();
+    let scenes = vec![Arc::new(SceneEntry { scene: room, graph })];
+    let e = Engine::new(&zero, scenes.clone(), bank()).unwrap_err();
     assert!(e.to_string().contains("audio.cache_bytes"), "{e}");
-    let mut b = (*bank()).clone();
-    b.clips[5] = f32::NAN;
-    assert!(Engine::new(&cfg, 1, Arc::new(b))
-        .unwrap_err()
-        .to_string()
-        .contains("clips"));
-    let short = ClipBank {
-        clips: vec![0.0; 800],
-        clip_len: 800,
-        class_of_clip: vec![0],
-        num_classes: 1,
-        sample_rate: 16000,
-    };
-    let e = Engine::new(&cfg, 1, Arc::new(short)).unwrap_err();
+    let labels = ClipBank::labels(&[0], 1).unwrap();
+    let e = Engine::new(&cfg, scenes.clone(), Arc::new(labels)).unwrap_err();
+    assert!(e.to_string().contains("clips"), "{e}");
+    let e = Engine::new(&cfg, Vec::new(), bank()).unwrap_err();
+    assert!(e.to_string().contains("scenes"), "{e}");
+    // Bank errors (NaN samples, short clips) are caught once, by `ClipBank::new`.
+    let mut nan = clip_samples();
+    nan[5] = f32::NAN;
+    let e = ClipBank::new(nan, WAVE_LEN, &[0, 1, 2], 3, 16000).unwrap_err();
+    assert!(e.to_string().contains("clips"), "{e}");
+    let e = ClipBank::new(vec![0.0; 800], 800, &[0], 1, 16000).unwrap_err();
     assert!(e.to_string().contains("clip_len"), "{e}");
 }
 
@@ -192,7 +195,8 @@ fn bad_input_is_an_error_not_a_panic() {
 fn audio_sensors_are_registered_and_observe() {
     use savn_sim::episode::Episode;
     use savn_sim::nav::Pose;
-    use savn_sim::sensors::{build_sensor, Resources, SensorContext, SensorOut, SENSOR_NAMES};
+    use savn_sim::resources::Resources;
+    use savn_sim::sensors::{SensorContext, SensorGroup, SensorOut, SENSOR_NAMES};
     use savn_sim::EnvConfig;
 
     let scene = Scene::shoebox(6.0, 5.0, 3.0, 0.3, 0.1).unwrap();
@@ -202,12 +206,13 @@ fn audio_sensors_are_registered_and_observe() {
         scenes: vec![entry.clone()],
         bank: bank(),
     };
-    let mut cfg = EnvConfig::default();
-    cfg.audio.rays = 300;
-    let pos = |n: u32| {
-        let p = entry.graph.position(n);
-        [p[0], p[1], 1.5]
+    let names = ["audio", "audio_target", "waveform"];
+    let mut cfg = EnvConfig {
+        sensors: names.iter().map(|s| s.to_string()).collect(),
+        ..EnvConfig::default()
     };
+    cfg.audio.rays = 300;
+    let source = |node: u32, class: u32| Source::on_node(&entry.graph, node, 1.5, class, class);
     let episode = Episode {
         episode_id: 0,
         scene_id: "s".into(),
@@ -215,20 +220,7 @@ fn audio_sensors_are_registered_and_observe() {
             node: 0,
             heading: 0,
         },
-        sources: vec![
-            Source {
-                node: 3,
-                position: pos(3),
-                class_id: 0,
-                clip_id: 0,
-            },
-            Source {
-                node: 60,
-                position: pos(60),
-                class_id: 1,
-                clip_id: 1,
-            },
-        ],
+        sources: vec![source(3, 0), source(60, 1)],
         target: 1,
         geodesic_distance: 0.0,
         optimal_actions: 0,
@@ -243,64 +235,76 @@ fn audio_sensors_are_registered_and_observe() {
         },
         step: 0,
     };
-    let mut outs = Vec::new();
-    for name in ["audio", "audio_target", "waveform"] {
-        assert!(SENSOR_NAMES.contains(&name));
-        let s = build_sensor(name, &cfg, &res).unwrap();
-        let mut scratch = s.new_scratch();
-        let mut o = vec![f32::NAN; s.spec().len()];
-        s.observe(&ctx, scratch.as_mut(), SensorOut::F32(&mut o))
-            .unwrap();
+    let group = SensorGroup::new(&cfg, &res).unwrap();
+    let shapes: Vec<Vec<usize>> = group.specs().map(|s| s.shape.clone()).collect();
+    assert_eq!(
+        shapes,
+        vec![vec![2, 65, 26], vec![2, 65, 26], vec![2, WAVE_LEN]]
+    );
+    let mut outs: Vec<Vec<f32>> = group.specs().map(|s| vec![f32::NAN; s.len()]).collect();
+    group
+        .observe(
+            &ctx,
+            &mut group.new_scratch(),
+            outs.iter_mut().map(|o| SensorOut::F32(o)),
+        )
+        .unwrap();
+    for (name, o) in names.iter().zip(&outs) {
+        assert!(SENSOR_NAMES.contains(name));
         assert!(o.iter().all(|v| v.is_finite()), "{name}");
-        outs.push((s.spec().shape.clone(), o));
     }
-    assert_eq!(outs[0].0, vec![2, 65, 26]);
-    assert_eq!(outs[2].0, vec![2, WAVE_LEN]);
-    assert!(outs[0].1.iter().all(|&v| v >= 0.0) && outs[0].1.iter().any(|&v| v > 0.0));
-    assert_ne!(outs[0].1, outs[1].1, "target-only differs from the mixture");
-    // An empty bank is an error naming the clips, not a panic.
+    assert!(outs[0].iter().all(|&v| v >= 0.0) && outs[0].iter().any(|&v| v > 0.0));
+    assert_ne!(outs[0], outs[1], "target-only differs from the mixture");
+    // A bank without samples is an error naming the clips and the sensor, not a panic.
     let empty = Resources {
         scenes: vec![entry.clone()],
-        bank: Arc::new(ClipBank::default()),
+        bank: Arc::new(ClipBank::labels(&[0, 1], 2).unwrap()),
     };
-    let e = build_sensor("audio", &cfg, &empty).err().unwrap();
-    assert!(e.to_string().contains("clips"), "{e}");
+    let e = SensorGroup::new(&cfg, &empty).err().unwrap();
+    assert!(
+        e.to_string().contains("clips") && e.to_string().contains("audio"),
+        "{e}"
+    );
 }
 
 #[test]
-fn sensors_share_an_engine_only_over_the_same_scenes() {
-    use savn_sim::acoustics::engine::Mixture;
-    use savn_sim::acoustics::sensor::{AudioOutput, AudioSensor};
-    use savn_sim::sensors::Resources;
+fn two_batches_share_no_cache() {
+    use savn_sim::batch::{Batch, EpisodeSource};
+    use savn_sim::EnvConfig;
 
-    let mk = |w: f64| {
-        let scene = Scene::shoebox(w, 5.0, 3.0, 0.3, 0.0).unwrap();
-        let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
-        Arc::new(SceneEntry { scene, graph })
+    let scene = Scene::shoebox(6.0, 5.0, 3.0, 0.3, 0.0).unwrap();
+    let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
+    let scenes = vec![Arc::new(SceneEntry { scene, graph })];
+    let mut cfg = EnvConfig {
+        sensors: vec!["audio".into(), "audio_target".into()],
+        ..EnvConfig::default()
     };
+    cfg.audio.rays = 100;
+    cfg.episode.num_sources = 2;
     let b = bank();
-    let r1 = Resources {
-        scenes: vec![mk(6.0)],
-        bank: b.clone(),
+    let pool = b.pool(&[true, true, true]).unwrap();
+    let mk = || {
+        Batch::new(
+            cfg.clone(),
+            scenes.clone(),
+            b.clone(),
+            EpisodeSource::Sample(pool.clone()),
+            2,
+        )
+        .unwrap()
     };
-    let r2 = Resources {
-        scenes: vec![mk(7.0)],
-        bank: b,
-    };
-    let cfg = AudioConfig {
-        rays: 100,
-        ..AudioConfig::default()
-    };
-    let out = AudioOutput::Spectrogram(Mixture::All);
-    let a = AudioSensor::new("audio", &cfg, &r1, out).unwrap();
-    let t = AudioSensor::new(
-        "audio_target",
-        &cfg,
-        &r1,
-        AudioOutput::Spectrogram(Mixture::Target),
-    )
-    .unwrap();
-    let c = AudioSensor::new("audio", &cfg, &r2, out).unwrap();
-    assert!(Arc::ptr_eq(a.engine(), t.engine()));
-    assert!(!Arc::ptr_eq(a.engine(), c.engine()));
+    // Same scenes, bank and config: still two engines, each under its own budget.
+    let mut train = mk();
+    let eval = mk();
+    let before = eval.sensors().engine().unwrap().cache_stats();
+    for _ in 0..3 {
+        train.step(&[1, 2]).unwrap();
+    }
+    let after = eval.sensors().engine().unwrap().cache_stats();
+    assert_eq!(
+        before, after,
+        "stepping one batch touched the other's cache"
+    );
+    let t = train.sensors().engine().unwrap().cache_stats();
+    assert!(t.misses > before.misses && t.budget_bytes == cfg.audio.cache_bytes);
 }

@@ -7,11 +7,11 @@ use savn_sim::batch::{Batch, EpisodeSource};
 use savn_sim::config::EnvConfig;
 use savn_sim::episode::{sample_episode, ClipPool, Dataset, EpisodeConfig};
 use savn_sim::nav::{NavConfig, NavGraph, Pose};
+use savn_sim::resources::{ClipBank, SceneEntry};
 use savn_sim::scene::generate::{generate, LayoutKind};
 use savn_sim::scene::geom;
 use savn_sim::scene::sets::SceneSetConfig;
 use savn_sim::scene::Scene;
-use savn_sim::sensors::{ClipBank, SceneEntry};
 use savn_sim::SimError;
 
 const KINDS: [LayoutKind; 4] = [

@@ -5,9 +5,10 @@ use std::sync::Arc;
 use savn_sim::config::EnvConfig;
 use savn_sim::episode::Episode;
 use savn_sim::nav::{NavGraph, Pose};
+use savn_sim::resources::{ClipBank, Resources, SceneEntry};
 use savn_sim::scene::generate::{generate, LayoutKind};
 use savn_sim::scene::{FurnitureBox, Opening, Room, RoomType, Scene, Wall};
-use savn_sim::sensors::{build_sensor, ClipBank, Resources, SceneEntry, SensorContext, SensorOut};
+use savn_sim::sensors::{SensorContext, SensorGroup, SensorOut};
 use savn_sim::vision::{
     semantic_class, Camera, Frame, RenderScratch, Renderer, VisionConfig, VisionScene,
     SEMANTIC_CLASSES,
@@ -499,13 +500,21 @@ fn bad_input_gives_clear_errors() {
         .unwrap_err();
     assert_eq!(field_of(e), "position");
     let res = resources(scene);
-    let mut env = EnvConfig::default();
+    let mut env = vision_env(&["rgb"]);
     env.vision.camera_height = 3.0;
-    let e = build_sensor("rgb", &env, &res).err().unwrap();
+    let e = SensorGroup::new(&env, &res).err().unwrap();
     assert!(e.to_string().contains("camera_height"), "{e}");
     env.vision.camera_height = 1.5;
     env.vision.hfov_deg = 180.0;
-    assert!(build_sensor("depth", &env, &res).is_err());
+    env.sensors = vec!["depth".into()];
+    assert!(SensorGroup::new(&env, &res).is_err());
+}
+
+fn vision_env(sensors: &[&str]) -> EnvConfig {
+    EnvConfig {
+        sensors: sensors.iter().map(|s| s.to_string()).collect(),
+        ..EnvConfig::default()
+    }
 }
 
 fn resources(scene: Scene) -> Resources {
@@ -520,33 +529,22 @@ fn resources(scene: Scene) -> Resources {
 fn sensors_agree_with_the_renderer() {
     let scene = generate(LayoutKind::Apartment, 2, "t").unwrap();
     let res = resources(scene.clone());
-    let mut env = EnvConfig::default();
+    let mut env = vision_env(&["depth", "rgb", "semantic"]);
     env.vision.width = 40;
     env.vision.height = 30;
     env.vision.max_depth = 4.0;
-    let rgb = build_sensor("rgb", &env, &res).unwrap();
-    let depth = build_sensor("depth", &env, &res).unwrap();
-    let sem = build_sensor("semantic", &env, &res).unwrap();
-    assert_eq!(rgb.spec().shape, vec![30, 40, 3]);
-    assert_eq!(depth.spec().shape, vec![30, 40, 1]);
-    assert_eq!(sem.spec().shape, vec![30, 40]);
-    assert_eq!(sem.spec().high as usize, SEMANTIC_CLASSES.len() - 1);
+    let group = SensorGroup::new(&env, &res).unwrap();
+    let specs: Vec<_> = group.specs().cloned().collect();
+    assert_eq!(specs[0].shape, vec![30, 40, 1]);
+    assert_eq!(specs[1].shape, vec![30, 40, 3]);
+    assert_eq!(specs[2].shape, vec![30, 40]);
+    assert_eq!(specs[2].high as usize, SEMANTIC_CLASSES.len() - 1);
     let r = Renderer::new(&env.vision).unwrap();
     let vs = VisionScene::new(&scene);
     let entry = &res.scenes[0];
-    let episode = Episode {
-        episode_id: 0,
-        scene_id: scene.id.clone(),
-        start: Pose {
-            node: 0,
-            heading: 0,
-        },
-        sources: vec![],
-        target: 0,
-        geodesic_distance: 0.0,
-        optimal_actions: 0,
-    };
+    let episode = no_sources(&scene.id);
     let n = entry.graph.num_nodes() as u32;
+    let mut scratch = group.new_scratch();
     for (k, node) in [0, n / 3, n / 2, n - 1].into_iter().enumerate() {
         let pose = Pose {
             node,
@@ -572,16 +570,19 @@ fn sensors_agree_with_the_renderer() {
             &mut want.view_mut(),
         )
         .unwrap();
-        let mut o_rgb = vec![0u8; 3600];
         let mut o_d = vec![0f32; 1200];
+        let mut o_rgb = vec![0u8; 3600];
         let mut o_s = vec![0u8; 1200];
-        // Depth first, then rgb and semantic (from the cached frame).
-        depth
-            .observe(&ctx, &mut *depth.new_scratch(), SensorOut::F32(&mut o_d))
-            .unwrap();
-        rgb.observe(&ctx, &mut *rgb.new_scratch(), SensorOut::U8(&mut o_rgb))
-            .unwrap();
-        sem.observe(&ctx, &mut *sem.new_scratch(), SensorOut::U8(&mut o_s))
+        group
+            .observe(
+                &ctx,
+                &mut scratch,
+                [
+                    SensorOut::F32(&mut o_d),
+                    SensorOut::U8(&mut o_rgb),
+                    SensorOut::U8(&mut o_s),
+                ],
+            )
             .unwrap();
         assert_eq!(o_rgb, want.rgb);
         assert_eq!(o_s, want.semantic);
@@ -590,9 +591,33 @@ fn sensors_agree_with_the_renderer() {
             assert!((0.0..=1.0).contains(o));
         }
         // A wrong buffer is an error, not a panic.
-        assert!(rgb
-            .observe(&ctx, &mut *rgb.new_scratch(), SensorOut::F32(&mut o_d))
+        let mut bad = vec![0u8; 1200];
+        assert!(group
+            .observe(
+                &ctx,
+                &mut scratch,
+                [
+                    SensorOut::U8(&mut bad),
+                    SensorOut::U8(&mut o_rgb),
+                    SensorOut::U8(&mut o_s),
+                ],
+            )
             .is_err());
+    }
+}
+
+fn no_sources(scene_id: &str) -> Episode {
+    Episode {
+        episode_id: 0,
+        scene_id: scene_id.into(),
+        start: Pose {
+            node: 0,
+            heading: 0,
+        },
+        sources: vec![],
+        target: 0,
+        geodesic_distance: 0.0,
+        optimal_actions: 0,
     }
 }
 
@@ -609,28 +634,14 @@ fn sensors_in_parallel_envs_match_on_any_thread_count() {
         scenes: entries,
         bank: Arc::new(ClipBank::default()),
     };
-    let mut env = EnvConfig::default();
+    let mut env = vision_env(&["rgb", "depth", "semantic"]);
     env.vision.width = 24;
     env.vision.height = 20;
-    let names = ["rgb", "depth", "semantic"];
-    let sensors: Vec<_> = names
-        .iter()
-        .map(|n| build_sensor(n, &env, &res).unwrap())
-        .collect();
-    let episode = Episode {
-        episode_id: 0,
-        scene_id: String::new(),
-        start: Pose {
-            node: 0,
-            heading: 0,
-        },
-        sources: vec![],
-        target: 0,
-        geodesic_distance: 0.0,
-        optimal_actions: 0,
-    };
+    let group = SensorGroup::new(&env, &res).unwrap();
+    let episode = no_sources("");
     // 64 envs over both scenes, neighbours on one node with different headings (as an agent
-    // turning in place: a stale frame would show); each observes its sensors in its own order.
+    // turning in place: a stale frame would show). Each worker reuses one scratch for all the
+    // envs it observes, so a frame kept for the wrong pose would be caught.
     let envs: Vec<(usize, Pose)> = (0..64u32)
         .map(|k| {
             let si = ((k / 8) % 2) as usize;
@@ -652,29 +663,32 @@ fn sensors_in_parallel_envs_match_on_any_thread_count() {
             .unwrap();
         pool.install(|| {
             envs.par_iter()
-                .enumerate()
-                .map(|(k, &(si, pose))| {
-                    let ctx = SensorContext {
-                        scene_index: si,
-                        scene: &res.scenes[si],
-                        episode: &episode,
-                        pose,
-                        step: 0,
-                    };
-                    let mut o: Obs = (vec![0; 24 * 20 * 3], vec![0.0; 24 * 20], vec![0; 24 * 20]);
-                    for r in 0..3 {
-                        let which = (r + k) % 3;
-                        let s = &sensors[which];
-                        let mut scratch = s.new_scratch();
-                        let out = match which {
-                            0 => SensorOut::U8(&mut o.0),
-                            1 => SensorOut::F32(&mut o.1),
-                            _ => SensorOut::U8(&mut o.2),
+                .map_init(
+                    || group.new_scratch(),
+                    |scratch, &(si, pose)| {
+                        let ctx = SensorContext {
+                            scene_index: si,
+                            scene: &res.scenes[si],
+                            episode: &episode,
+                            pose,
+                            step: 0,
                         };
-                        s.observe(&ctx, &mut *scratch, out).unwrap();
-                    }
-                    o
-                })
+                        let mut o: Obs =
+                            (vec![0; 24 * 20 * 3], vec![0.0; 24 * 20], vec![0; 24 * 20]);
+                        group
+                            .observe(
+                                &ctx,
+                                scratch,
+                                [
+                                    SensorOut::U8(&mut o.0),
+                                    SensorOut::F32(&mut o.1),
+                                    SensorOut::U8(&mut o.2),
+                                ],
+                            )
+                            .unwrap();
+                        o
+                    },
+                )
                 .collect()
         })
     };

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import os
-import platform
 import time
 from pathlib import Path
 
@@ -82,8 +79,8 @@ def _default_out(cfg, split, num, sources) -> Path:
 
 
 def cmd_generate(args) -> int:
-    from savn import _sim
-    from savn.envs import sound_inputs
+    from savn import episodes
+    from savn.envs import env_value
 
     extra = []
     if args.sources is not None:
@@ -91,30 +88,21 @@ def cmd_generate(args) -> int:
     cfg = config_from_args(args, extra)
     num = args.num if args.num is not None else cfg.episodes.num
     seed = args.seed if args.seed is not None else cfg.episodes.seed
-    sources = cfg.env.get("episode", {}).get("num_sources", 2)
+    sources = env_value(cfg, "episode.num_sources")
     out = Path(args.out) if args.out else _default_out(cfg, args.split, num, sources)
-    bank, class_ids, keep = sound_inputs(cfg, args.split)
     t0 = time.perf_counter()
-    counts = _sim.generate_dataset(
-        cfg.env_json(),
-        args.split,
-        num,
-        seed,
-        class_ids,
-        keep,
-        len(bank.classes),
-        bank.name,
-        cfg.sounds.split,
-        str(out),
-    )
+    counts = episodes.generate(cfg, args.split, num, seed, out)
     dt = time.perf_counter() - t0
+    ds = episodes.load(out)
     print(
-        f"wrote {num} episodes ({sources} sources, split {args.split}, sounds {bank.name}/"
-        f"{cfg.sounds.split}) to {out} in {dt:.2f} s"
+        f"wrote {num} episodes ({sources} sources, split {args.split}, sounds "
+        f"{ds['sound_bank']}/{ds['sound_split']}) to {out} in {dt:.2f} s"
     )
     for sid, c in sorted(counts.items()):
         print(f"  {sid}: {c}")
-    _print_episode(json.loads(_sim.load_dataset_json(str(out)))["episodes"][0], bank.classes)
+    from savn.sounds import CLASSES
+
+    _print_episode(ds["episodes"][0], CLASSES)
     return 0
 
 
@@ -135,9 +123,9 @@ def _print_episode(ep: dict, classes) -> None:
 
 
 def cmd_show(args) -> int:
-    from savn import _sim
+    from savn import episodes
 
-    ds = json.loads(_sim.load_dataset_json(args.path))
+    ds = episodes.load(args.path)
     eps = ds["episodes"]
     if not 0 <= args.index < len(eps):
         raise ValueError(f"--index: expected 0..{len(eps) - 1}, got {args.index}")
@@ -155,19 +143,18 @@ def cmd_show(args) -> int:
 
 
 def cmd_viz_scene(args) -> int:
-    from savn import _sim
+    from savn import episodes
     from savn.envs import sound_inputs
     from savn.viz.scene import save_scene_png
 
     cfg = config_from_args(args)
-    scenes = _sim.scene_set(cfg.env_json(), args.split)
+    scenes = episodes.scene_set(cfg, args.split)
     if not 0 <= args.scene < len(scenes):
         raise ValueError(f"--scene: expected 0..{len(scenes) - 1} for split {args.split}")
     scene = scenes[args.scene]
-    bank, class_ids, keep = sound_inputs(cfg, args.split)
     episode = None
     if args.dataset:
-        eps = json.loads(_sim.load_dataset_json(args.dataset))["episodes"]
+        eps = episodes.load(args.dataset)["episodes"]
         if args.episode is not None:
             episode = eps[args.episode]
         else:
@@ -180,63 +167,18 @@ def cmd_viz_scene(args) -> int:
                 )
     else:
         seed = args.episode if args.episode is not None else cfg.episodes.seed
-        episode = json.loads(
-            _sim.sample_episodes_json(
-                cfg.env_json(), args.split, 1, seed, class_ids, keep, len(bank.classes), args.scene
-            )
-        )[0]
+        episode = episodes.sample(cfg, args.split, 1, seed, scene=args.scene)[0]
     out = Path(args.out) if args.out else Path(cfg.run_dir) / "viz" / f"{scene.id}.png"
+    bank = sound_inputs(cfg, args.split)[0]
     save_scene_png(scene, out, episode, bank.classes)
     print(f"wrote {out}")
     return 0
 
 
 def cmd_bench_nav(args) -> int:
-    from tqdm import tqdm
-
-    from savn.envs import SavnVectorEnv
+    from savn.bench import nav
 
     threads = [int(t) for t in args.threads.split(",") if t.strip()]
-    rng = np.random.default_rng(0)
-    rows = []
-    for t in threads:
-        sensors = [x.strip() for x in args.sensors.split(",") if x.strip()]
-        cfg = config_from_args(args, [f"env.num_threads={t}", f"env.sensors=[{','.join(sensors)}]"])
-        env = SavnVectorEnv(cfg, args.envs)
-        env.reset(seed=0)
-        acts = rng.integers(0, 4, size=(args.steps, args.envs))
-        for a in acts[:50]:
-            env.step(a)
-        t0 = time.perf_counter()
-        for a in tqdm(acts, desc=f"bench nav, {t} thread(s)", leave=False):
-            env.step(a)
-        dt = time.perf_counter() - t0
-        rows.append(
-            {
-                "threads": t,
-                "envs": args.envs,
-                "sensors": sensors,
-                "batch_steps": args.steps,
-                "env_steps_per_s": args.envs * args.steps / dt,
-                "batch_steps_per_s": args.steps / dt,
-            }
-        )
-        env.close()
-    base = rows[0]["env_steps_per_s"]
-    print(f"{'threads':>7} {'envs':>5} {'env steps/s':>12} {'batch steps/s':>14} {'vs first':>9}")
-    for r in rows:
-        print(
-            f"{r['threads']:>7} {r['envs']:>5} {r['env_steps_per_s']:>12.0f} "
-            f"{r['batch_steps_per_s']:>14.0f} {r['env_steps_per_s'] / base:>8.2f}x"
-        )
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    meta = {
-        "machine": platform.machine(),
-        "cpus": os.cpu_count(),
-        "python": platform.python_version(),
-        "date": time.strftime("%Y-%m-%d"),
-    }
-    out.write_text(json.dumps({"bench": "nav", "meta": meta, "results": rows}, indent=2))
-    print(f"wrote {out}")
+    sensors = [x.strip() for x in args.sensors.split(",") if x.strip()]
+    nav.run(config_from_args(args), args.envs, args.steps, threads, sensors, args.out)
     return 0

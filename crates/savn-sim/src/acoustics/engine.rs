@@ -1,20 +1,26 @@
 //! The RIR service: per-scene geometry, per-source traces (image tree, diffraction paths and
 //! ray-traced histograms to every receiver node at once), per-pair arrival lists and per-pose
 //! binaural RIR spectra, all under one LRU byte budget; and the per-step mixing of sources.
+//!
+//! An [`Engine`] is built by whoever owns it (a batch's sensor group, an `AudioRenderer`) over
+//! its own scenes and bank; two engines share nothing, so each cache budget is its own.
 
-use std::sync::{Arc, Mutex, OnceLock, Weak};
+use std::sync::{Arc, OnceLock};
 
+use rayon::prelude::*;
 use realfft::num_complex::Complex32;
 
-use crate::dsp::{DspScratch, Plans, WAVE_LEN};
+use crate::dsp::{DspScratch, Plans, SPEC_LEN, WAVE_LEN};
 use crate::episode::Source;
 use crate::error::{Result, SimError};
 use crate::nav::heading_angle;
+use crate::resources::{ClipBank, SceneEntry};
 use crate::scene::{Scene, NUM_BANDS};
-use crate::sensors::{ClipBank, Resources, SceneEntry};
 use crate::util::splitmix;
 
-use super::binaural::{fade_out, render_arrivals, BandKernels, TailNoise};
+use super::binaural::{
+    cos_to_left_ear, fade_out, render_arrivals, woodworth_delay, BandKernels, TailNoise,
+};
 use super::cache::{CacheStats, LruCache};
 use super::ism::{wall_visibility, ImageTree};
 use super::paths::{direct_arrivals, Arrival, EdgePaths, Geometry, P3};
@@ -147,29 +153,13 @@ pub fn render_rir(
     render_rir_with_tail(cfg, kernels, arrivals, &tail, heading)
 }
 
-type Tables = (Arc<BandKernels>, Arc<TailNoise>);
-type TableKey = (u32, usize, u64);
-static TABLES: OnceLock<Mutex<Vec<(TableKey, Tables)>>> = OnceLock::new();
-
-/// Band kernels and tail noise for a config, built once per (rate, RIR length, seed) in the
-/// process (they are pure functions of those).
-fn shared_tables(cfg: &AudioConfig) -> Result<Tables> {
-    let key = (cfg.sample_rate, cfg.rir_len(), cfg.seed);
-    let reg = TABLES.get_or_init(|| Mutex::new(Vec::new()));
-    let mut reg = reg.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some((_, t)) = reg.iter().find(|(k, _)| *k == key) {
-        return Ok(t.clone());
-    }
+/// Band kernels and tail noise for a config: pure functions of (rate, RIR length, seed).
+fn tables(cfg: &AudioConfig) -> Result<(BandKernels, TailNoise)> {
     let fs = f64::from(cfg.sample_rate);
-    let t = (
-        Arc::new(BandKernels::new(fs)),
-        Arc::new(TailNoise::new(2 * cfg.rir_len(), fs, cfg.seed)?),
-    );
-    if reg.len() >= 8 {
-        reg.remove(0);
-    }
-    reg.push((key, t.clone()));
-    Ok(t)
+    Ok((
+        BandKernels::new(fs),
+        TailNoise::new(2 * cfg.rir_len(), fs, cfg.seed)?,
+    ))
 }
 
 fn pair_offset(source: P3, receiver: P3, span: usize) -> usize {
@@ -200,7 +190,7 @@ pub fn rir_points(
             ));
         }
     }
-    let (kernels, noise) = shared_tables(cfg)?;
+    let (kernels, noise) = tables(cfg)?;
     let tr = SourceTrace::new(&sa, cfg, source);
     let arr = tr.arrivals(&sa, receiver);
     Ok(render_rir(
@@ -301,6 +291,34 @@ pub enum Mixture {
     Target,
 }
 
+/// What one audio rendering outputs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AudioOutput {
+    /// `[2, 65, 26]` log1p spectrogram of the chosen sources' binaural mixture.
+    Spectrogram(Mixture),
+    /// `[2, 16000]` binaural mixture of all sources.
+    Waveform,
+}
+
+impl AudioOutput {
+    /// `audio`, `audio_target` or `waveform` (the sensor names).
+    pub fn parse(name: &str) -> Option<AudioOutput> {
+        match name {
+            "audio" => Some(AudioOutput::Spectrogram(Mixture::All)),
+            "audio_target" => Some(AudioOutput::Spectrogram(Mixture::Target)),
+            "waveform" => Some(AudioOutput::Waveform),
+            _ => None,
+        }
+    }
+    /// Floats per rendering: `2 * 65 * 26` or `2 * 16000`.
+    pub fn floats(self) -> usize {
+        match self {
+            AudioOutput::Spectrogram(_) => 2 * SPEC_LEN,
+            AudioOutput::Waveform => 2 * WAVE_LEN,
+        }
+    }
+}
+
 /// A request for one node-to-node RIR.
 #[derive(Clone, Copy, Debug)]
 pub struct RirRequest {
@@ -310,16 +328,46 @@ pub struct RirRequest {
     pub heading: u8,
 }
 
-/// The acoustic engine of a batch: shared (Arc) by its audio sensors and all workers.
+/// What the agent hears at one pose: the sources of its episode, which of them is the target,
+/// and where it stands.
+#[derive(Clone, Copy, Debug)]
+pub struct Listener<'a> {
+    pub scene: usize,
+    pub sources: &'a [Source],
+    pub target: usize,
+    pub node: u32,
+    pub heading: u8,
+}
+
+/// A pose to render in [`Engine::render_many`]: sources given by node and clip, at
+/// `source_height` above the floor.
+#[derive(Clone, Debug)]
+pub struct PoseRequest {
+    pub scene: usize,
+    pub receiver_node: u32,
+    pub heading: u8,
+    /// (node, clip id) of every source.
+    pub sources: Vec<(u32, u32)>,
+    pub target: usize,
+}
+
+/// Per-worker buffers of [`Engine::render`]; may hold junk between calls.
+pub struct AudioScratch {
+    pub dsp: DspScratch,
+    wave: Vec<f32>,
+}
+
+/// The acoustic engine: RIRs and per-step audio over its own scenes and clip bank, under its
+/// own cache budget. `Sync`: one engine serves every worker of its owner.
 pub struct Engine {
     pub cfg: AudioConfig,
-    kernels: Arc<BandKernels>,
-    noise: Arc<TailNoise>,
+    kernels: BandKernels,
+    noise: TailNoise,
     pub plans: Plans,
+    entries: Vec<Arc<SceneEntry>>,
     scenes: Vec<OnceLock<SceneAcoustics>>,
     cache: LruCache<Key, Value>,
     bank: Arc<ClipBank>,
-    keep_alive: Vec<Arc<SceneEntry>>,
 }
 
 impl std::fmt::Debug for Engine {
@@ -333,96 +381,66 @@ impl std::fmt::Debug for Engine {
     }
 }
 
-type Registry = Mutex<Vec<(Vec<usize>, String, Weak<Engine>)>>;
-static ENGINES: OnceLock<Registry> = OnceLock::new();
-
 impl Engine {
-    /// An engine for `num_scenes` scenes and the clip bank `bank` (clips of 1 s at 16 kHz).
-    pub fn new(cfg: &AudioConfig, num_scenes: usize, bank: Arc<ClipBank>) -> Result<Engine> {
+    /// An engine over `scenes` and the clip bank `bank` (which must hold samples).
+    pub fn new(
+        cfg: &AudioConfig,
+        scenes: Vec<Arc<SceneEntry>>,
+        bank: Arc<ClipBank>,
+    ) -> Result<Engine> {
         cfg.check()?;
-        if bank.num_clips() > 0 {
-            bank.validate()?;
-            if bank.clip_len != WAVE_LEN {
-                return Err(SimError::audio(
-                    "clip_len",
-                    format!(
-                        "expected clips of {WAVE_LEN} samples (1 s at 16 kHz), got {}",
-                        bank.clip_len
-                    ),
-                ));
-            }
-            if bank.sample_rate != cfg.sample_rate {
-                return Err(SimError::audio(
-                    "sample_rate",
-                    format!(
-                        "expected clips at {} Hz, got {}",
-                        cfg.sample_rate, bank.sample_rate
-                    ),
-                ));
-            }
+        if !bank.has_samples() {
+            return Err(SimError::audio(
+                "clips",
+                "audio needs a sound bank with at least one clip of samples",
+            ));
         }
-        let (kernels, noise) = shared_tables(cfg)?;
+        if scenes.is_empty() {
+            return Err(SimError::argument("scenes", "expected at least one scene"));
+        }
+        let (kernels, noise) = tables(cfg)?;
         Ok(Engine {
             cfg: cfg.clone(),
             kernels,
             noise,
             plans: Plans::new(WAVE_LEN, cfg.rir_len()),
-            scenes: (0..num_scenes).map(|_| OnceLock::new()).collect(),
+            scenes: scenes.iter().map(|_| OnceLock::new()).collect(),
+            entries: scenes,
             cache: LruCache::new(cfg.cache_bytes),
             bank,
-            keep_alive: Vec::new(),
         })
-    }
-
-    /// The engine shared by all sensors built over the same resources (the same scene and
-    /// bank allocations) and audio config. The engine keeps those scenes alive, so their
-    /// addresses identify them for as long as it exists.
-    pub fn shared(cfg: &AudioConfig, res: &Resources) -> Result<Arc<Engine>> {
-        let mut key: Vec<usize> = res.scenes.iter().map(|s| Arc::as_ptr(s) as usize).collect();
-        key.push(Arc::as_ptr(&res.bank) as usize);
-        let cfg_key = format!("{cfg:?}");
-        let reg = ENGINES.get_or_init(|| Mutex::new(Vec::new()));
-        let mut reg = reg.lock().unwrap_or_else(|e| e.into_inner());
-        reg.retain(|(_, _, w)| w.strong_count() > 0);
-        for (k, c, w) in reg.iter() {
-            if *k == key && *c == cfg_key {
-                if let Some(e) = w.upgrade() {
-                    return Ok(e);
-                }
-            }
-        }
-        let mut e = Engine::new(cfg, res.scenes.len(), res.bank.clone())?;
-        e.keep_alive = res.scenes.clone();
-        let e = Arc::new(e);
-        reg.push((key, cfg_key, Arc::downgrade(&e)));
-        Ok(e)
     }
 
     pub fn cache_stats(&self) -> CacheStats {
         self.cache.stats()
     }
 
-    fn scene(&self, idx: usize, entry: &SceneEntry) -> Result<&SceneAcoustics> {
-        let slot = self.scenes.get(idx).ok_or_else(|| {
-            SimError::argument(
-                "scene",
-                format!("expected a scene index < {}, got {idx}", self.scenes.len()),
-            )
-        })?;
-        Ok(
-            slot.get_or_init(|| {
-                SceneAcoustics::new(&entry.scene, node_receivers(entry, &self.cfg))
-            }),
-        )
+    /// Buffers for [`Engine::render`], one per worker or env.
+    pub fn scratch(&self) -> AudioScratch {
+        AudioScratch {
+            dsp: self.plans.scratch(),
+            wave: vec![0.0; 2 * WAVE_LEN],
+        }
     }
 
-    fn trace(
-        &self,
-        idx: usize,
-        entry: &SceneEntry,
-        src: P3,
-    ) -> Result<(Arc<Value>, &SceneAcoustics)> {
-        let sa = self.scene(idx, entry)?;
+    fn entry(&self, idx: usize) -> Result<&SceneEntry> {
+        self.entries.get(idx).map(|e| &**e).ok_or_else(|| {
+            SimError::argument(
+                "scene",
+                format!("expected a scene index < {}, got {idx}", self.entries.len()),
+            )
+        })
+    }
+
+    fn scene(&self, idx: usize) -> Result<(&SceneEntry, &SceneAcoustics)> {
+        let entry = self.entry(idx)?;
+        let sa = self.scenes[idx]
+            .get_or_init(|| SceneAcoustics::new(&entry.scene, node_receivers(entry, &self.cfg)));
+        Ok((entry, sa))
+    }
+
+    fn trace(&self, idx: usize, src: P3) -> Result<(Arc<Value>, &SceneAcoustics)> {
+        let (entry, sa) = self.scene(idx)?;
         if !sa.geom.contains(src) {
             return Err(SimError::argument(
                 "source",
@@ -445,15 +463,15 @@ impl Engine {
     }
 
     /// Arrivals and tail from `src` to node `rcv`.
-    fn arrivals(&self, idx: usize, entry: &SceneEntry, src: P3, rcv: u32) -> Result<Arc<Value>> {
-        entry.graph.check_node(rcv, "receiver_node")?;
+    fn arrivals(&self, idx: usize, src: P3, rcv: u32) -> Result<Arc<Value>> {
+        self.entry(idx)?.graph.check_node(rcv, "receiver_node")?;
         let key = Key::Arrivals {
             scene: idx,
             src: bits(src),
             rcv,
         };
         self.cache.get_or_try_insert::<SimError>(&key, || {
-            let (t, sa) = self.trace(idx, entry, src)?;
+            let (t, sa) = self.trace(idx, src)?;
             let Value::Trace(t) = &*t else {
                 return Err(SimError::Internal(
                     "cache: trace key holds another value".into(),
@@ -478,8 +496,8 @@ impl Engine {
     }
 
     /// The time-domain RIR for a request (omni when `binaural` is false in the config).
-    pub fn rir(&self, entry: &SceneEntry, req: &RirRequest) -> Result<Vec<Vec<f32>>> {
-        let pair = self.arrivals(req.scene, entry, req.source, req.receiver_node)?;
+    pub fn rir(&self, req: &RirRequest) -> Result<Vec<Vec<f32>>> {
+        let pair = self.arrivals(req.scene, req.source, req.receiver_node)?;
         let Value::Arrivals(pair) = &*pair else {
             return Err(SimError::Internal("cache: unexpected value kind".into()));
         };
@@ -497,13 +515,28 @@ impl Engine {
         Ok(out)
     }
 
-    /// The cached spectrum (left bins then right bins) of a request's binaural RIR.
-    fn spectrum(
+    /// The RIR from a source `source_height` above node `source_node` to node `receiver_node`.
+    pub fn rir_between_nodes(
         &self,
-        entry: &SceneEntry,
-        req: &RirRequest,
-        s: &mut DspScratch,
-    ) -> Result<Arc<Value>> {
+        scene: usize,
+        source_node: u32,
+        receiver_node: u32,
+        heading: u8,
+        source_height: f64,
+    ) -> Result<Vec<Vec<f32>>> {
+        let graph = &self.entry(scene)?.graph;
+        graph.check_node(source_node, "source_node")?;
+        let p = graph.position(source_node);
+        self.rir(&RirRequest {
+            scene,
+            source: [p[0], p[1], source_height],
+            receiver_node,
+            heading,
+        })
+    }
+
+    /// The cached spectrum (left bins then right bins) of a request's binaural RIR.
+    fn spectrum(&self, req: &RirRequest, s: &mut DspScratch) -> Result<Arc<Value>> {
         let key = Key::Spectrum {
             scene: req.scene,
             src: bits(req.source),
@@ -511,7 +544,7 @@ impl Engine {
             heading: req.heading % 4,
         };
         self.cache.get_or_try_insert::<SimError>(&key, || {
-            let rir = self.rir(entry, req)?;
+            let rir = self.rir(req)?;
             let nb = self.plans.num_bins();
             let mut spec = vec![Complex32::new(0.0, 0.0); 2 * nb];
             for (ear, r) in rir.iter().enumerate() {
@@ -524,16 +557,16 @@ impl Engine {
     }
 
     fn clip_spectrum(&self, clip: u32, s: &mut DspScratch) -> Result<Arc<Value>> {
-        if clip as usize >= self.bank.num_clips() {
-            return Err(SimError::argument(
+        let samples = self.bank.clip(clip).ok_or_else(|| {
+            SimError::argument(
                 "clip_id",
                 format!("expected a clip id < {}, got {clip}", self.bank.num_clips()),
-            ));
-        }
+            )
+        })?;
         self.cache
             .get_or_try_insert::<SimError>(&Key::Clip(clip), || {
                 let mut spec = vec![Complex32::new(0.0, 0.0); self.plans.num_bins()];
-                self.plans.spectrum(self.bank.clip(clip), &mut spec, s)?;
+                self.plans.spectrum(samples, &mut spec, s)?;
                 let b = (spec.len() * 8) as u64;
                 Ok((Value::Spectrum(spec), b))
             })
@@ -541,65 +574,123 @@ impl Engine {
 
     /// One step's binaural waveform [left 16000, right 16000] into `wave`: the mean over the
     /// chosen sources of clip (*) binaural RIR, first second kept.
-    #[allow(clippy::too_many_arguments)]
-    pub fn step_waveform(
+    fn waveform(
         &self,
-        scene: usize,
-        entry: &SceneEntry,
-        sources: &[Source],
-        target: usize,
-        receiver_node: u32,
-        heading: u8,
+        l: &Listener<'_>,
         mixture: Mixture,
         s: &mut DspScratch,
         wave: &mut [f32],
     ) -> Result<()> {
-        if wave.len() != 2 * WAVE_LEN {
-            return Err(SimError::Internal("step waveform buffer size".into()));
-        }
         let chosen: &[Source] = match mixture {
-            Mixture::All => sources,
-            Mixture::Target => sources.get(target..target + 1).ok_or_else(|| {
+            Mixture::All => l.sources,
+            Mixture::Target => l.sources.get(l.target..l.target + 1).ok_or_else(|| {
                 SimError::argument(
                     "target",
-                    format!("expected a source index < {}, got {target}", sources.len()),
+                    format!(
+                        "expected a source index < {}, got {}",
+                        l.sources.len(),
+                        l.target
+                    ),
                 )
             })?,
         };
-        if chosen.is_empty() {
-            return Err(SimError::argument(
-                "sources",
-                "expected at least one source",
-            ));
-        }
-        let nb = self.plans.num_bins();
-        let w = 1.0 / chosen.len() as f32;
-        for acc in s.acc.iter_mut() {
-            acc.fill(Complex32::new(0.0, 0.0));
-        }
+        let mut spectra = Vec::with_capacity(chosen.len());
         for src in chosen {
             let req = RirRequest {
-                scene,
+                scene: l.scene,
                 source: src.position,
-                receiver_node,
-                heading,
+                receiver_node: l.node,
+                heading: l.heading,
             };
-            let r = self.spectrum(entry, &req, s)?;
-            let c = self.clip_spectrum(src.clip_id, s)?;
-            let (Value::Spectrum(r), Value::Spectrum(c)) = (&*r, &*c) else {
-                return Err(SimError::Internal("cache: unexpected value kind".into()));
-            };
-            for ear in 0..2 {
-                let re = &r[ear * nb..(ear + 1) * nb];
-                for ((a, &x), &y) in s.acc[ear].iter_mut().zip(c.iter()).zip(re) {
-                    *a += x * y;
+            spectra.push((self.clip_spectrum(src.clip_id, s)?, self.spectrum(&req, s)?));
+        }
+        let pairs = spectra
+            .iter()
+            .map(|(c, r)| match (&**c, &**r) {
+                (Value::Spectrum(c), Value::Spectrum(r)) => Ok((c.as_slice(), r.as_slice())),
+                _ => Err(SimError::Internal("cache: unexpected value kind".into())),
+            })
+            .collect::<Result<Vec<_>>>()?;
+        mix_spectra(&self.plans, &pairs, 2, s, wave)
+    }
+
+    /// What the listener hears, as `output` asks, into `out` (`output.floats()` floats).
+    pub fn render(
+        &self,
+        l: &Listener<'_>,
+        output: AudioOutput,
+        s: &mut AudioScratch,
+        out: &mut [f32],
+    ) -> Result<()> {
+        if out.len() != output.floats() {
+            return Err(SimError::Internal(format!(
+                "audio output buffer of {} floats, expected {}",
+                out.len(),
+                output.floats()
+            )));
+        }
+        match output {
+            AudioOutput::Waveform => self.waveform(l, Mixture::All, &mut s.dsp, out),
+            AudioOutput::Spectrogram(m) => {
+                self.waveform(l, m, &mut s.dsp, &mut s.wave)?;
+                for ear in 0..2 {
+                    self.plans.spectrogram(
+                        &s.wave[ear * WAVE_LEN..(ear + 1) * WAVE_LEN],
+                        &mut out[ear * SPEC_LEN..(ear + 1) * SPEC_LEN],
+                        &mut s.dsp,
+                    )?;
                 }
+                Ok(())
             }
         }
-        let (l, r) = wave.split_at_mut(WAVE_LEN);
-        self.plans.inverse_scaled(0, l, w, s)?;
-        self.plans.inverse_scaled(1, r, w, s)?;
-        Ok(())
+    }
+
+    /// Renders every pose of `poses` (in parallel on the current rayon pool) into consecutive
+    /// `output.floats()`-float rows of `out`. Every request is checked before any work starts.
+    pub fn render_many(
+        &self,
+        poses: &[PoseRequest],
+        source_height: f64,
+        output: AudioOutput,
+        out: &mut [f32],
+    ) -> Result<()> {
+        let per = output.floats();
+        if out.len() != poses.len() * per {
+            return Err(SimError::Internal(format!(
+                "render_many: {} floats for {} poses",
+                out.len(),
+                poses.len()
+            )));
+        }
+        let mut listeners = Vec::with_capacity(poses.len());
+        for p in poses {
+            let graph = &self.entry(p.scene)?.graph;
+            graph.check_node(p.receiver_node, "receiver")?;
+            let sources = p
+                .sources
+                .iter()
+                .map(|&(node, clip)| {
+                    graph.check_node(node, "source_nodes")?;
+                    Ok(Source::on_node(graph, node, source_height, 0, clip))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            listeners.push(sources);
+        }
+        out.par_chunks_mut(per)
+            .zip(poses.par_iter().zip(&listeners))
+            .try_for_each_init(
+                || self.scratch(),
+                |s, (o, (p, sources))| {
+                    let l = Listener {
+                        scene: p.scene,
+                        sources,
+                        target: p.target,
+                        node: p.receiver_node,
+                        heading: p.heading,
+                    };
+                    self.render(&l, output, s, o)
+                },
+            )
     }
 }
 
@@ -607,66 +698,115 @@ fn bits(p: P3) -> [u64; 3] {
     [p[0].to_bits(), p[1].to_bits(), p[2].to_bits()]
 }
 
+/// The one mixer: the mean over `pairs` of (clip spectrum x RIR spectrum), back in the time
+/// domain, first second kept, into `out` ([`channels` * 16000]). Each RIR spectrum holds
+/// `channels` blocks of `plans.num_bins()` bins (left, then right).
+fn mix_spectra(
+    plans: &Plans,
+    pairs: &[(&[Complex32], &[Complex32])],
+    channels: usize,
+    s: &mut DspScratch,
+    out: &mut [f32],
+) -> Result<()> {
+    if pairs.is_empty() {
+        return Err(SimError::argument(
+            "sources",
+            "expected at least one source",
+        ));
+    }
+    if out.len() != channels * WAVE_LEN || channels > s.acc.len() {
+        return Err(SimError::Internal("mix buffer size".into()));
+    }
+    let nb = plans.num_bins();
+    for acc in s.acc.iter_mut() {
+        acc.fill(Complex32::new(0.0, 0.0));
+    }
+    for (clip, rir) in pairs {
+        for ear in 0..channels {
+            let re = &rir[ear * nb..(ear + 1) * nb];
+            for ((a, &x), &y) in s.acc[ear].iter_mut().zip(clip.iter()).zip(re) {
+                *a += x * y;
+            }
+        }
+    }
+    let w = 1.0 / pairs.len() as f32;
+    for (ear, o) in out.chunks_mut(WAVE_LEN).enumerate() {
+        plans.inverse_scaled(ear, o, w, s)?;
+    }
+    Ok(())
+}
+
 /// One-off mixture between points (no cache): the mean over sources of clip (*) RIR, first
-/// second kept; `[channels * 16000]` (channels 2 when `heading` is given, else 1).
+/// second kept; `[channels * 16000]` (channels 2 when `heading` is given, else 1). `clips` is
+/// a bank with one clip per source (clip i plays at `sources[i]`).
 pub fn mix_points(
     scene: &Scene,
     cfg: &AudioConfig,
     sources: &[P3],
-    clips: &[&[f32]],
+    clips: &ClipBank,
     receiver: P3,
     heading: Option<f64>,
 ) -> Result<Vec<f32>> {
-    if sources.is_empty() || sources.len() != clips.len() {
+    if sources.is_empty() || sources.len() != clips.num_clips() || !clips.has_samples() {
         return Err(SimError::argument(
             "sources",
             format!(
                 "expected one clip per source and at least one source, got {} sources and {} clips",
                 sources.len(),
-                clips.len()
+                clips.num_clips()
             ),
         ));
-    }
-    for (i, c) in clips.iter().enumerate() {
-        if c.len() != WAVE_LEN {
-            return Err(SimError::audio(
-                "clips",
-                format!(
-                    "expected clips of {WAVE_LEN} samples, clip {i} has {}",
-                    c.len()
-                ),
-            ));
-        }
-        if let Some(j) = c.iter().position(|v| !v.is_finite()) {
-            return Err(SimError::audio(
-                "clips",
-                format!("expected finite samples, clip {i} has {} at {j}", c[j]),
-            ));
-        }
     }
     let plans = Plans::new(WAVE_LEN, cfg.rir_len());
     let mut s = plans.scratch();
     let ch = if heading.is_some() { 2 } else { 1 };
     let nb = plans.num_bins();
-    for acc in s.acc.iter_mut() {
-        acc.fill(Complex32::new(0.0, 0.0));
-    }
-    let w = 1.0 / sources.len() as f32;
-    let mut cs = vec![Complex32::new(0.0, 0.0); nb];
-    let mut rs = vec![Complex32::new(0.0, 0.0); nb];
-    for (src, clip) in sources.iter().zip(clips) {
-        let rir = rir_points(scene, cfg, *src, receiver, heading)?;
+    let mut spectra = Vec::with_capacity(sources.len());
+    for (i, src) in sources.iter().enumerate() {
+        let mut cs = vec![Complex32::new(0.0, 0.0); nb];
+        let clip = clips
+            .clip(i as u32)
+            .ok_or_else(|| SimError::Internal("mix_points: clip".into()))?;
         plans.spectrum(clip, &mut cs, &mut s)?;
+        let mut rs = vec![Complex32::new(0.0, 0.0); ch * nb];
+        let rir = rir_points(scene, cfg, *src, receiver, heading)?;
         for (ear, r) in rir.iter().enumerate() {
-            plans.spectrum(r, &mut rs, &mut s)?;
-            for ((a, &x), &y) in s.acc[ear].iter_mut().zip(&cs).zip(&rs) {
-                *a += x * y * w;
-            }
+            plans.spectrum(r, &mut rs[ear * nb..(ear + 1) * nb], &mut s)?;
         }
+        spectra.push((cs, rs));
     }
+    let pairs: Vec<(&[Complex32], &[Complex32])> = spectra
+        .iter()
+        .map(|(c, r)| (c.as_slice(), r.as_slice()))
+        .collect();
     let mut out = vec![0f32; ch * WAVE_LEN];
-    for ear in 0..ch {
-        plans.inverse_into(ear, &mut out[ear * WAVE_LEN..(ear + 1) * WAVE_LEN], &mut s)?;
-    }
+    mix_spectra(&plans, &pairs, ch, &mut s, &mut out)?;
     Ok(out)
+}
+
+/// Woodworth's interaural time difference (seconds, right ear behind left) of sound arriving
+/// along the straight line from `source` to a head at `receiver` facing `heading` (radians):
+/// the delay model of every discrete arrival, without walls.
+pub fn line_of_sight_itd(source: P3, receiver: P3, heading: f64, head_radius: f64) -> Result<f64> {
+    let d = [
+        source[0] - receiver[0],
+        source[1] - receiver[1],
+        source[2] - receiver[2],
+    ];
+    let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    if !(n.is_finite() && n > 0.0) {
+        return Err(SimError::argument(
+            "source_xyz",
+            format!("expected a source apart from the receiver, got {source:?} and {receiver:?}"),
+        ));
+    }
+    if !(head_radius.is_finite() && head_radius > 0.0) {
+        return Err(SimError::argument(
+            "head_radius",
+            format!("expected a radius > 0 m, got {head_radius}"),
+        ));
+    }
+    let dir = [d[0] / n, d[1] / n, d[2] / n];
+    let c = cos_to_left_ear(dir, heading).clamp(-1.0, 1.0);
+    Ok(woodworth_delay((-c).acos(), head_radius) - woodworth_delay(c.acos(), head_radius))
 }

@@ -11,7 +11,8 @@
 //! - [`binaural`]: Woodworth ITD and Brown & Duda (1998) head shadow per discrete arrival, a
 //!   fractional-delay per-band kernel, and the diffuse tail as band noise decorrelated between ears;
 //! - [`cache`]: an LRU under a byte budget for per-source traces and per-pose RIR spectra;
-//! - [`sensor`]: the `audio`, `audio_target` and `waveform` sensors of the batch env.
+//! - [`engine`]: the [`Engine`] an owner builds over its scenes and bank: cached traces,
+//!   RIRs and per-step audio (the `audio`, `audio_target`, `waveform` sensors render through it).
 //!
 //! Not yet implemented: the optional measured-HRTF path (MIT KEMAR from the `slab` package)
 //! behind a config switch; binaural rendering always uses the spherical-head model.
@@ -25,13 +26,12 @@ pub mod engine;
 pub mod ism;
 pub mod paths;
 pub mod raytrace;
-pub mod sensor;
 
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, SimError};
 
-pub use engine::{Engine, RirRequest};
+pub use engine::{AudioOutput, Engine, Listener, Mixture, PoseRequest, RirRequest};
 
 /// Speed of sound in m/s.
 pub const SPEED_OF_SOUND: f64 = 343.0;

@@ -167,6 +167,31 @@ impl Plans {
         Ok(())
     }
 
+    /// The spectrogram of every channel of `waves` (`[channels * 16000]` finite samples):
+    /// `[channels * SPEC_LEN]`.
+    pub fn spectrograms(&self, waves: &[f32], s: &mut DspScratch) -> Result<Vec<f32>> {
+        if waves.is_empty() || !waves.len().is_multiple_of(WAVE_LEN) {
+            return Err(SimError::audio(
+                "waveform",
+                format!(
+                    "expected [channels, {WAVE_LEN}] samples (1 s at 16 kHz), got {} values",
+                    waves.len()
+                ),
+            ));
+        }
+        if let Some(i) = waves.iter().position(|v| !v.is_finite()) {
+            return Err(SimError::audio(
+                "waveform",
+                format!("expected finite samples, got {} at {i}", waves[i]),
+            ));
+        }
+        let mut out = vec![0f32; waves.len() / WAVE_LEN * SPEC_LEN];
+        for (w, o) in waves.chunks(WAVE_LEN).zip(out.chunks_mut(SPEC_LEN)) {
+            self.spectrogram(w, o, s)?;
+        }
+        Ok(out)
+    }
+
     /// The spectrogram of one ear's 16000-sample waveform into `out` ([`SPEC_LEN`] values).
     pub fn spectrogram(&self, wave: &[f32], out: &mut [f32], s: &mut DspScratch) -> Result<()> {
         if wave.len() != WAVE_LEN || out.len() != SPEC_LEN {

@@ -86,15 +86,9 @@ pub struct Pose {
 #[derive(Clone, Debug)]
 pub struct NavGraph {
     grid: f64,
-    origin: P2,
-    cols: usize,
-    rows: usize,
     positions: Vec<P2>,
-    cells: Vec<(u32, u32)>,
     /// Neighbour in each heading direction (u32::MAX = none).
     neighbors: Vec<[u32; 4]>,
-    /// Cell index -> node (u32::MAX = not navigable).
-    cell_to_node: Vec<u32>,
 }
 
 pub const NONE: u32 = u32::MAX;
@@ -215,12 +209,10 @@ impl NavGraph {
         }
         let mut cell_to_node = vec![NONE; cols * rows];
         let mut positions = Vec::new();
-        let mut cells = Vec::new();
         for (i, &kept) in keep.iter().enumerate().take(cols * rows) {
             if kept {
                 cell_to_node[i] = positions.len() as u32;
                 positions.push(centre(i % cols, i / cols));
-                cells.push(((i % cols) as u32, (i / cols) as u32));
             }
         }
         if positions.is_empty() {
@@ -242,13 +234,8 @@ impl NavGraph {
         }
         Ok(NavGraph {
             grid: g,
-            origin,
-            cols,
-            rows,
             positions,
-            cells,
             neighbors,
-            cell_to_node,
         })
     }
 
@@ -263,10 +250,6 @@ impl NavGraph {
     }
     pub fn position(&self, node: u32) -> P2 {
         self.positions[node as usize]
-    }
-    /// (column, row) of a node's grid cell.
-    pub fn cell(&self, node: u32) -> (u32, u32) {
-        self.cells[node as usize]
     }
     /// Neighbour of `node` in heading direction `h`, if the move is free.
     pub fn neighbor(&self, node: u32, h: u8) -> Option<u32> {
@@ -285,16 +268,6 @@ impl NavGraph {
         }
         e.sort_unstable();
         e
-    }
-    /// The node whose cell contains `p`, if navigable.
-    pub fn node_at(&self, p: P2) -> Option<u32> {
-        let c = ((p[0] - self.origin[0]) / self.grid).floor();
-        let r = ((p[1] - self.origin[1]) / self.grid).floor();
-        if c < 0.0 || r < 0.0 || c as usize >= self.cols || r as usize >= self.rows {
-            return None;
-        }
-        let n = self.cell_to_node[r as usize * self.cols + c as usize];
-        (n != NONE).then_some(n)
     }
     /// The navigable node nearest to `p` (Euclidean).
     pub fn nearest_node(&self, p: P2) -> u32 {

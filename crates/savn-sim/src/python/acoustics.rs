@@ -1,19 +1,18 @@
 //! Bindings of the acoustic engine: one-off RIRs and mixtures between points, spectrograms,
-//! audio-field maps, and a batch renderer over node poses (cached, parallel, GIL released).
+//! audio-field maps, ITDs, and a renderer over node poses (an [`Engine`] of its own, cached,
+//! parallel on its own pool, GIL released).
 
 use std::sync::Arc;
 
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use rayon::prelude::*;
 
 use super::{IntoPy, PyScene};
-use crate::acoustics::engine::{energy_field, mix_points, rir_points, Engine, Mixture, RirRequest};
-use crate::acoustics::AudioConfig;
-use crate::dsp::{Plans, SPEC_F, SPEC_LEN, SPEC_T, WAVE_LEN};
-use crate::episode::Source;
-use crate::sensors::{ClipBank, SceneEntry};
+use crate::acoustics::engine::{energy_field, line_of_sight_itd, mix_points, rir_points};
+use crate::acoustics::{AudioConfig, AudioOutput, Engine, PoseRequest};
+use crate::dsp::{Plans, SPEC_F, SPEC_T, WAVE_LEN};
+use crate::resources::ClipBank;
 use crate::SimError;
 
 fn audio_config(config_json: Option<&str>) -> crate::Result<AudioConfig> {
@@ -88,32 +87,11 @@ fn acoustics_mix<'py>(
     config_json: Option<&str>,
 ) -> PyResult<Bound<'py, numpy::PyArray2<f32>>> {
     let cfg = audio_config(config_json).py_err()?;
-    if sample_rate != cfg.sample_rate {
-        return Err(SimError::audio(
-            "sample_rate",
-            format!(
-                "expected clips at {} Hz, got {sample_rate}",
-                cfg.sample_rate
-            ),
-        ))
-        .py_err();
-    }
     let sh = sources_xyz.shape().to_vec();
-    if sh.len() != 2 || sh[1] != 3 {
+    if sh[1] != 3 {
         return Err(SimError::argument(
             "sources_xyz",
             format!("expected shape [S, 3], got {sh:?}"),
-        ))
-        .py_err();
-    }
-    let ch = clips.shape().to_vec();
-    if ch.len() != 2 || ch[0] != sh[0] || ch[1] != WAVE_LEN {
-        return Err(SimError::audio(
-            "clips",
-            format!(
-                "expected shape [{}, {WAVE_LEN}] (one 1 s clip per source), got {ch:?}",
-                sh[0]
-            ),
         ))
         .py_err();
     }
@@ -123,14 +101,16 @@ fn acoustics_mix<'py>(
         .into_iter()
         .map(|r| [r[0], r[1], r[2]])
         .collect();
+    let clip_len = clips.shape()[1];
     let clip_data: Vec<f32> = clips.as_array().iter().copied().collect();
     let r = point("receiver_xyz", receiver_xyz).py_err()?;
     let h = heading("heading_rad", heading_rad).py_err()?;
     let entry = scene.inner.clone();
     let out = py
         .detach(|| {
-            let cl: Vec<&[f32]> = clip_data.chunks(WAVE_LEN).collect();
-            mix_points(&entry.scene, &cfg, &srcs, &cl, r, binaural.then_some(h))
+            let ids = vec![0i64; clip_data.len() / clip_len.max(1)];
+            let bank = ClipBank::new(clip_data, clip_len, &ids, 1, sample_rate)?;
+            mix_points(&entry.scene, &cfg, &srcs, &bank, r, binaural.then_some(h))
         })
         .py_err()?;
     let n = out.len() / WAVE_LEN;
@@ -144,7 +124,7 @@ fn acoustics_spectrogram<'py>(
     waveform: PyReadonlyArray2<'py, f32>,
 ) -> PyResult<Bound<'py, numpy::PyArray3<f32>>> {
     let sh = waveform.shape().to_vec();
-    if sh[1] != WAVE_LEN || sh[0] == 0 {
+    if sh[1] != WAVE_LEN {
         return Err(SimError::audio(
             "waveform",
             format!("expected shape [channels, {WAVE_LEN}] (1 s at 16 kHz), got {sh:?}"),
@@ -152,26 +132,10 @@ fn acoustics_spectrogram<'py>(
         .py_err();
     }
     let data: Vec<f32> = waveform.as_array().iter().copied().collect();
-    if let Some(i) = data.iter().position(|v| !v.is_finite()) {
-        return Err(SimError::audio(
-            "waveform",
-            format!("expected finite samples, got {} at {i}", data[i]),
-        ))
-        .py_err();
-    }
     let out = py
-        .detach(|| -> crate::Result<Vec<f32>> {
+        .detach(|| {
             let plans = Plans::new(WAVE_LEN, 1);
-            let mut s = plans.scratch();
-            let mut out = vec![0f32; sh[0] * SPEC_LEN];
-            for c in 0..sh[0] {
-                plans.spectrogram(
-                    &data[c * WAVE_LEN..(c + 1) * WAVE_LEN],
-                    &mut out[c * SPEC_LEN..(c + 1) * SPEC_LEN],
-                    &mut s,
-                )?;
-            }
-            Ok(out)
+            plans.spectrograms(&data, &mut plans.scratch())
         })
         .py_err()?;
     PyArray1::from_vec(py, out).reshape([sh[0], SPEC_F, SPEC_T])
@@ -193,11 +157,25 @@ fn acoustics_field<'py>(
     Ok(PyArray1::from_vec(py, out))
 }
 
+/// Woodworth's ITD (seconds, right ear behind left) along the straight line from a source to
+/// a head facing `heading_rad`.
+#[pyfunction]
+fn acoustics_line_of_sight_itd(
+    source_xyz: (f64, f64, f64),
+    receiver_xyz: (f64, f64, f64),
+    heading_rad: f64,
+    head_radius: f64,
+) -> PyResult<f64> {
+    let s = point("source_xyz", source_xyz).py_err()?;
+    let r = point("receiver_xyz", receiver_xyz).py_err()?;
+    let h = heading("heading_rad", heading_rad).py_err()?;
+    line_of_sight_itd(s, r, h, head_radius).py_err()
+}
+
 /// A batch renderer over node poses: the per-step audio of the batch env without the env.
 #[pyclass(name = "AudioRenderer", module = "savn._sim", frozen)]
 struct PyAudioRenderer {
-    scenes: Vec<Arc<SceneEntry>>,
-    engine: Arc<Engine>,
+    engine: Engine,
     pool: rayon::ThreadPool,
     source_height: f64,
 }
@@ -207,6 +185,7 @@ impl PyAudioRenderer {
     #[new]
     #[pyo3(signature = (scenes, clips, config_json=None, num_threads=1, source_height=1.5))]
     fn new(
+        py: Python<'_>,
         scenes: Vec<PyRef<'_, PyScene>>,
         clips: PyReadonlyArray2<'_, f32>,
         config_json: Option<&str>,
@@ -214,32 +193,22 @@ impl PyAudioRenderer {
         source_height: f64,
     ) -> PyResult<Self> {
         let cfg = audio_config(config_json).py_err()?;
-        let sh = clips.shape().to_vec();
-        if sh[0] == 0 || sh[1] != WAVE_LEN {
-            return Err(SimError::audio(
-                "clips",
-                format!("expected shape [num_clips, {WAVE_LEN}], got {sh:?}"),
-            ))
-            .py_err();
-        }
-        if scenes.is_empty() {
-            return Err(SimError::argument("scenes", "expected at least one scene")).py_err();
-        }
-        let bank = ClipBank {
-            clips: clips.as_array().iter().copied().collect(),
-            clip_len: WAVE_LEN,
-            class_of_clip: vec![0; sh[0]],
-            num_classes: 1,
-            sample_rate: cfg.sample_rate,
-        };
-        let engine = Arc::new(Engine::new(&cfg, scenes.len(), Arc::new(bank)).py_err()?);
+        let clip_len = clips.shape()[1];
+        let data: Vec<f32> = clips.as_array().iter().copied().collect();
+        let ids = vec![0i64; clips.shape()[0]];
+        let entries = scenes.iter().map(|s| s.inner.clone()).collect();
+        let engine = py
+            .detach(|| {
+                let bank = ClipBank::new(data, clip_len, &ids, 1, cfg.sample_rate)?;
+                Engine::new(&cfg, entries, Arc::new(bank))
+            })
+            .py_err()?;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(num_threads)
             .build()
             .map_err(|e| SimError::config("num_threads", e.to_string()))
             .py_err()?;
         Ok(PyAudioRenderer {
-            scenes: scenes.iter().map(|s| s.inner.clone()).collect(),
             engine,
             pool,
             source_height,
@@ -248,7 +217,7 @@ impl PyAudioRenderer {
 
     /// Renders N poses. `scene` [N], `receiver` [N] node ids, `heading` [N] (0..3),
     /// `source_nodes` / `clip_ids` [N, S], `target` [N]; `output` is "audio", "audio_target"
-    /// or "waveform". Returns [N, 2, 65, 26] or [N, 2, 16000] float32.
+    /// or "waveform". Returns [N, 2, 65, 26] or [N, 2, 16000] float32 as a flat array.
     #[pyo3(signature = (scene, receiver, heading, source_nodes, clip_ids, target, output="audio"))]
     #[allow(clippy::too_many_arguments)]
     fn render<'py>(
@@ -263,7 +232,6 @@ impl PyAudioRenderer {
         output: &str,
     ) -> PyResult<Bound<'py, PyArray1<f32>>> {
         let n = receiver.len();
-        let s = source_nodes.shape()[1];
         for (name, len) in [
             ("scene", scene.len()),
             ("heading", heading.len()),
@@ -279,88 +247,52 @@ impl PyAudioRenderer {
                 .py_err();
             }
         }
-        if clip_ids.shape()[1] != s {
+        if clip_ids.shape() != source_nodes.shape() {
             return Err(SimError::argument(
                 "clip_ids",
-                format!("expected shape [{n}, {s}], got {:?}", clip_ids.shape()),
+                format!(
+                    "expected the shape of source_nodes {:?}, got {:?}",
+                    source_nodes.shape(),
+                    clip_ids.shape()
+                ),
             ))
             .py_err();
         }
-        let (mixture, spec) = match output {
-            "audio" => (Mixture::All, true),
-            "audio_target" => (Mixture::Target, true),
-            "waveform" => (Mixture::All, false),
-            o => {
-                return Err(SimError::argument(
+        let output = AudioOutput::parse(output)
+            .ok_or_else(|| {
+                SimError::argument(
                     "output",
-                    format!("expected audio, audio_target or waveform, got {o:?}"),
-                ))
-                .py_err()
-            }
-        };
-        let sc: Vec<u32> = scene.as_array().to_vec();
-        let rc: Vec<u32> = receiver.as_array().to_vec();
-        let hd: Vec<u8> = heading.as_array().to_vec();
-        let tg: Vec<u32> = target.as_array().to_vec();
-        let sn: Vec<u32> = source_nodes.as_array().iter().copied().collect();
-        let ci: Vec<u32> = clip_ids.as_array().iter().copied().collect();
-        // Validate everything before the parallel work.
-        for i in 0..n {
-            let Some(e) = self.scenes.get(sc[i] as usize) else {
-                return Err(SimError::argument(
-                    "scene",
-                    format!(
-                        "expected scene indices < {}, got {}",
-                        self.scenes.len(),
-                        sc[i]
-                    ),
-                ))
-                .py_err();
-            };
-            e.graph.check_node(rc[i], "receiver").py_err()?;
-            for k in 0..s {
-                e.graph.check_node(sn[i * s + k], "source_nodes").py_err()?;
-            }
-        }
-        let per = if spec { 2 * SPEC_LEN } else { 2 * WAVE_LEN };
+                    format!("expected audio, audio_target or waveform, got {output:?}"),
+                )
+            })
+            .py_err()?;
+        let (sn, ci) = (source_nodes.as_array(), clip_ids.as_array());
+        let (sc, rc, hd, tg) = (
+            scene.as_array(),
+            receiver.as_array(),
+            heading.as_array(),
+            target.as_array(),
+        );
+        let poses: Vec<PoseRequest> = (0..n)
+            .map(|i| PoseRequest {
+                scene: sc[i] as usize,
+                receiver_node: rc[i],
+                heading: hd[i],
+                sources: sn
+                    .row(i)
+                    .iter()
+                    .copied()
+                    .zip(ci.row(i).iter().copied())
+                    .collect(),
+                target: tg[i] as usize,
+            })
+            .collect();
         let out = py
-            .detach(|| -> crate::Result<Vec<f32>> {
-                let mut out = vec![0f32; n * per];
+            .detach(|| {
+                let mut out = vec![0f32; n * output.floats()];
                 self.pool.install(|| {
-                    out.par_chunks_mut(per).enumerate().try_for_each_init(
-                        || (self.engine.plans.scratch(), vec![0f32; 2 * WAVE_LEN]),
-                        |(dsp, wave), (i, o)| {
-                            let e = &self.scenes[sc[i] as usize];
-                            let sources: Vec<Source> = (0..s)
-                                .map(|k| {
-                                    let (node, clip) = (sn[i * s + k], ci[i * s + k]);
-                                    Source::on_node(&e.graph, node, self.source_height, 0, clip)
-                                })
-                                .collect();
-                            let w: &mut [f32] = if spec { wave } else { o };
-                            self.engine.step_waveform(
-                                sc[i] as usize,
-                                e,
-                                &sources,
-                                tg[i] as usize,
-                                rc[i],
-                                hd[i],
-                                mixture,
-                                dsp,
-                                w,
-                            )?;
-                            if spec {
-                                for ear in 0..2 {
-                                    self.engine.plans.spectrogram(
-                                        &wave[ear * WAVE_LEN..(ear + 1) * WAVE_LEN],
-                                        &mut o[ear * SPEC_LEN..(ear + 1) * SPEC_LEN],
-                                        dsp,
-                                    )?;
-                                }
-                            }
-                            Ok(())
-                        },
-                    )
+                    self.engine
+                        .render_many(&poses, self.source_height, output, &mut out)
                 })?;
                 Ok(out)
             })
@@ -377,31 +309,17 @@ impl PyAudioRenderer {
         receiver_node: u32,
         heading: u8,
     ) -> PyResult<Bound<'py, numpy::PyArray2<f32>>> {
-        let e = self
-            .scenes
-            .get(scene)
-            .ok_or_else(|| {
-                SimError::argument(
-                    "scene",
-                    format!(
-                        "expected a scene index < {}, got {scene}",
-                        self.scenes.len()
-                    ),
+        let out = py
+            .detach(|| {
+                self.engine.rir_between_nodes(
+                    scene,
+                    source_node,
+                    receiver_node,
+                    heading,
+                    self.source_height,
                 )
             })
             .py_err()?;
-        e.graph.check_node(source_node, "source_node").py_err()?;
-        e.graph
-            .check_node(receiver_node, "receiver_node")
-            .py_err()?;
-        let p = e.graph.position(source_node);
-        let req = RirRequest {
-            scene,
-            source: [p[0], p[1], self.source_height],
-            receiver_node,
-            heading,
-        };
-        let out = py.detach(|| self.engine.rir(e, &req)).py_err()?;
         let len = out[0].len();
         let flat: Vec<f32> = out.into_iter().flatten().collect();
         PyArray1::from_vec(py, flat).reshape([2, len])
@@ -409,17 +327,22 @@ impl PyAudioRenderer {
 
     /// Cache usage: budget, used and peak bytes, entries, hits, misses, evictions.
     fn cache_stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let s = self.engine.cache_stats();
-        let d = PyDict::new(py);
-        d.set_item("budget_bytes", s.budget_bytes)?;
-        d.set_item("used_bytes", s.used_bytes)?;
-        d.set_item("peak_bytes", s.peak_bytes)?;
-        d.set_item("entries", s.entries)?;
-        d.set_item("hits", s.hits)?;
-        d.set_item("misses", s.misses)?;
-        d.set_item("evictions", s.evictions)?;
-        Ok(d)
+        stats_dict(py, &self.engine)
     }
+}
+
+/// An engine's cache counters as a dict.
+pub(crate) fn stats_dict<'py>(py: Python<'py>, e: &Engine) -> PyResult<Bound<'py, PyDict>> {
+    let s = e.cache_stats();
+    let d = PyDict::new(py);
+    d.set_item("budget_bytes", s.budget_bytes)?;
+    d.set_item("used_bytes", s.used_bytes)?;
+    d.set_item("peak_bytes", s.peak_bytes)?;
+    d.set_item("entries", s.entries)?;
+    d.set_item("hits", s.hits)?;
+    d.set_item("misses", s.misses)?;
+    d.set_item("evictions", s.evictions)?;
+    Ok(d)
 }
 
 pub(crate) fn register(m: &Bound<PyModule>) -> PyResult<()> {
@@ -427,6 +350,7 @@ pub(crate) fn register(m: &Bound<PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(acoustics_mix, m)?)?;
     m.add_function(wrap_pyfunction!(acoustics_spectrogram, m)?)?;
     m.add_function(wrap_pyfunction!(acoustics_field, m)?)?;
+    m.add_function(wrap_pyfunction!(acoustics_line_of_sight_itd, m)?)?;
     m.add_class::<PyAudioRenderer>()?;
     Ok(())
 }

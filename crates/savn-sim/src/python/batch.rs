@@ -1,91 +1,88 @@
-//! The batch of environments, scene sets and episode datasets, for Python.
+//! The batch of environments, the sound bank, scene sets and episode datasets, for Python.
 
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex, MutexGuard};
 
-use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods,
+};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
-use super::{IntoPy, PyScene};
-use crate::batch::{build_scenes, resolve_episodes, sample_dataset, Batch, EpisodeSource, ObsBuf};
+use super::{json, IntoPy, PyScene};
+use crate::batch::{
+    build_scenes, episodes_per_scene, generate_dataset, sample_episodes, Batch, Info, ObsBuf,
+};
 use crate::config::EnvConfig;
-use crate::episode::{ClipPool, Dataset};
-use crate::sensors::{ClipBank, DType, SceneEntry};
+use crate::episode::Dataset;
+use crate::resources::ClipBank;
+use crate::sensors::DType;
 use crate::SimError;
 
-/// The sound bank as handed in: clips [N, L] float32, class ids [N], split mask [N].
-fn clip_inputs(
-    clips: Option<PyReadonlyArray2<'_, f32>>,
-    class_ids: PyReadonlyArray1<'_, i64>,
-    keep: PyReadonlyArray1<'_, bool>,
-    num_classes: usize,
-    sample_rate: u32,
-) -> crate::Result<(ClipBank, ClipPool)> {
-    let ids = class_ids
-        .as_slice()
-        .map_err(|e| SimError::audio("class_ids", e.to_string()))?;
-    let keep = keep
-        .as_slice()
-        .map_err(|e| SimError::audio("keep", e.to_string()))?;
-    if keep.len() != ids.len() {
-        return Err(SimError::audio(
-            "keep",
-            format!(
-                "expected one flag per clip ({}), got {}",
-                ids.len(),
-                keep.len()
-            ),
-        ));
-    }
-    let mut class_of_clip = Vec::with_capacity(ids.len());
-    for (i, &c) in ids.iter().enumerate() {
-        if c < 0 || c as usize >= num_classes {
-            return Err(SimError::audio(
-                "class_ids",
-                format!("expected class ids in [0, {num_classes}), got {c} for clip {i}"),
-            ));
-        }
-        class_of_clip.push(c as u32);
-    }
-    let bank = match clips {
-        Some(c) => {
-            let shape = c.shape().to_vec();
-            if shape[0] != ids.len() {
-                return Err(SimError::audio(
-                    "clips",
-                    format!(
-                        "expected [{} clips, samples], got shape {shape:?}",
-                        ids.len()
-                    ),
-                ));
-            }
-            let data = c.as_array().iter().copied().collect::<Vec<f32>>();
-            let b = ClipBank {
-                clips: data,
-                clip_len: shape[1],
-                class_of_clip: class_of_clip.clone(),
-                num_classes,
-                sample_rate,
-            };
-            b.validate()?;
-            b
-        }
-        None => ClipBank {
-            class_of_clip: class_of_clip.clone(),
-            num_classes,
-            sample_rate,
-            ..ClipBank::default()
-        },
-    };
-    let pool = ClipPool::from_labels(&class_of_clip, keep, num_classes);
-    Ok((bank, pool))
+/// A sound bank checked once by the core: class ids [N] (int64), optionally the clips
+/// [N, 16000] float32 at 16 kHz (without them: labels only, enough to sample episodes).
+#[pyclass(name = "SoundBank", module = "savn._sim", frozen)]
+pub struct PySoundBank {
+    inner: Arc<ClipBank>,
 }
 
-fn f32_array<'py>(py: Python<'py>, v: &[f32], shape: &[usize]) -> PyResult<Bound<'py, PyAny>> {
-    Ok(PyArray1::from_slice(py, v)
-        .reshape(shape.to_vec())?
-        .into_any())
+#[pymethods]
+impl PySoundBank {
+    #[new]
+    #[pyo3(signature = (class_ids, num_classes, *, clips=None, sample_rate=16000))]
+    fn new(
+        py: Python<'_>,
+        class_ids: PyReadonlyArray1<'_, i64>,
+        num_classes: usize,
+        clips: Option<PyReadonlyArray2<'_, f32>>,
+        sample_rate: u32,
+    ) -> PyResult<Self> {
+        let ids = class_ids.as_slice()?.to_vec();
+        let bank = match clips {
+            None => ClipBank::labels(&ids, num_classes),
+            Some(c) => {
+                let shape = c.shape().to_vec();
+                if shape[0] != ids.len() {
+                    return Err(SimError::audio(
+                        "clips",
+                        format!(
+                            "expected [{} clips, samples] (one per class id), got shape {shape:?}",
+                            ids.len()
+                        ),
+                    ))
+                    .py_err();
+                }
+                let data: Vec<f32> = c.as_array().iter().copied().collect();
+                py.detach(|| ClipBank::new(data, shape[1], &ids, num_classes, sample_rate))
+            }
+        }
+        .py_err()?;
+        Ok(PySoundBank {
+            inner: Arc::new(bank),
+        })
+    }
+
+    #[getter]
+    fn num_clips(&self) -> usize {
+        self.inner.num_clips()
+    }
+    #[getter]
+    fn num_classes(&self) -> usize {
+        self.inner.num_classes()
+    }
+    /// Whether the bank holds samples (audio sensors need them).
+    #[getter]
+    fn has_samples(&self) -> bool {
+        self.inner.has_samples()
+    }
+    fn __repr__(&self) -> String {
+        format!(
+            "SoundBank(clips={}, classes={}, samples={})",
+            self.inner.num_clips(),
+            self.inner.num_classes(),
+            self.inner.has_samples()
+        )
+    }
 }
 
 /// N environments stepped in parallel in Rust (next-step autoreset).
@@ -94,55 +91,40 @@ pub struct PyBatch {
     /// A Mutex makes the class Sync (sensor scratch is Send only); `&mut self` methods never
     /// contend, so locking costs nothing.
     batch: Mutex<Batch>,
-    scenes: Vec<Arc<SceneEntry>>,
 }
+
+type StepOut<'py> = (
+    Bound<'py, PyDict>,
+    Bound<'py, PyAny>,
+    Bound<'py, PyAny>,
+    Bound<'py, PyAny>,
+    Bound<'py, PyDict>,
+);
 
 #[pymethods]
 impl PyBatch {
-    /// `config_json`: the env section of a savn config as JSON. `clips`: float32 [N, L] or None
-    /// (no audio sensors); `class_ids`: int64 [N]; `keep`: bool [N], the clips of the split
-    /// episodes draw from. `episodes`: a dataset file to play instead of sampling on the fly.
+    /// `config_json`: the env section of a savn config as JSON. `bank`: the sound bank; `keep`:
+    /// bool [N], the clips of the split episodes draw from. `episodes`: a dataset file to
+    /// play instead of sampling on the fly.
     #[new]
-    #[pyo3(signature = (config_json, num_envs, class_ids, keep, num_classes, clips=None, sample_rate=16000, episodes=None))]
-    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (config_json, num_envs, bank, keep, *, episodes=None))]
     fn new(
         py: Python<'_>,
         config_json: &str,
         num_envs: usize,
-        class_ids: PyReadonlyArray1<'_, i64>,
+        bank: &PySoundBank,
         keep: PyReadonlyArray1<'_, bool>,
-        num_classes: usize,
-        clips: Option<PyReadonlyArray2<'_, f32>>,
-        sample_rate: u32,
         episodes: Option<PathBuf>,
     ) -> PyResult<Self> {
         let cfg = EnvConfig::from_json(config_json).py_err()?;
-        let (bank, pool) =
-            clip_inputs(clips, class_ids, keep, num_classes, sample_rate).py_err()?;
-        py.detach(move || {
-            let split = cfg.split.clone();
-            let scenes = build_scenes(&cfg, &split)?;
-            let source = match episodes {
-                Some(path) => {
-                    let ds = Dataset::load(&path)?;
-                    let origin = path.display().to_string();
-                    if ds.split != split || ds.scene_seed != cfg.scenes.seed {
-                        return Err(SimError::Dataset {
-                            path,
-                            reason: format!(
-                                "made for split `{}` of scene seed {}, but the config asks for split `{split}` of scene seed {}",
-                                ds.split, ds.scene_seed, cfg.scenes.seed
-                            ),
-                        });
-                    }
-                    EpisodeSource::Fixed(resolve_episodes(ds.episodes, &scenes, &origin)?)
-                }
-                None => EpisodeSource::Sample(pool),
-            };
-            let batch = Batch::new(cfg, scenes.clone(), Arc::new(bank), source, num_envs)?;
-            Ok(PyBatch { batch: Mutex::new(batch), scenes })
+        let keep = keep.as_slice()?.to_vec();
+        let bank = bank.inner.clone();
+        let batch = py
+            .detach(|| Batch::from_config(cfg, bank, &keep, episodes.as_deref(), num_envs))
+            .py_err()?;
+        Ok(PyBatch {
+            batch: Mutex::new(batch),
         })
-        .py_err()
     }
 
     #[getter]
@@ -163,11 +145,13 @@ impl PyBatch {
         self.lock()
             .specs()
             .map(|s| {
-                let dt = match s.dtype {
-                    DType::F32 => "float32",
-                    DType::U8 => "uint8",
-                };
-                (s.name.clone(), s.shape.clone(), dt, s.low, s.high)
+                (
+                    s.name.clone(),
+                    s.shape.clone(),
+                    dtype_name(s.dtype),
+                    s.low,
+                    s.high,
+                )
             })
             .collect()
     }
@@ -181,44 +165,27 @@ impl PyBatch {
     ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
         let b = self.batch.get_mut().map_err(poisoned)?;
         py.detach(|| b.reset(seed)).py_err()?;
-        Ok((self.obs(py)?, self.info(py)?))
+        let (obs, info) = outputs(py, b)?;
+        Ok((obs, info.0))
     }
 
-    /// Steps every env; returns (obs, reward, terminated, truncated, info).
-    #[allow(clippy::type_complexity)]
+    /// Steps every env; returns (obs, reward, terminated, truncated, info). The arrays are
+    /// the batch's own buffers handed to numpy (no copy); the next step writes new ones.
     fn step<'py>(
         &mut self,
         py: Python<'py>,
         actions: PyReadonlyArray1<'py, i64>,
-    ) -> PyResult<(
-        Bound<'py, PyDict>,
-        Bound<'py, PyAny>,
-        Bound<'py, PyAny>,
-        Bound<'py, PyAny>,
-        Bound<'py, PyDict>,
-    )> {
+    ) -> PyResult<StepOut<'py>> {
         let acts = actions.as_slice()?.to_vec();
         let b = self.batch.get_mut().map_err(poisoned)?;
         py.detach(|| b.step(&acts)).py_err()?;
-        let obs = self.obs(py)?;
-        let info = self.info(py)?;
-        let b = self.lock();
-        let i = b.info();
-        Ok((
-            obs,
-            PyArray1::from_slice(py, &i.reward).into_any(),
-            PyArray1::from_slice(py, &i.terminated).into_any(),
-            PyArray1::from_slice(py, &i.truncated).into_any(),
-            info,
-        ))
+        let (obs, (info, reward, terminated, truncated)) = outputs(py, b)?;
+        Ok((obs, reward, terminated, truncated, info))
     }
 
     /// The episode env `i` is playing, as JSON.
     fn episode_json(&self, i: usize) -> PyResult<String> {
-        let b = self.lock();
-        let ep = b.episode(i).py_err()?;
-        serde_json::to_string(ep)
-            .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(e.to_string()))
+        json(self.lock().episode(i).py_err()?)
     }
 
     /// Scene index of env `i`'s episode.
@@ -228,70 +195,105 @@ impl PyBatch {
 
     /// The scenes of the batch (shared, no copies).
     fn scenes(&self) -> Vec<PyScene> {
-        self.scenes
+        self.lock()
+            .resources()
+            .scenes
             .iter()
             .map(|s| PyScene { inner: s.clone() })
             .collect()
     }
+
+    /// Usage of the batch's own RIR cache (None without audio sensors): budget, used and
+    /// peak bytes, entries, hits, misses, evictions.
+    fn cache_stats<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        match self.lock().sensors().engine() {
+            Some(e) => Ok(Some(super::acoustics::stats_dict(py, e)?)),
+            None => Ok(None),
+        }
+    }
+}
+
+fn dtype_name(d: DType) -> &'static str {
+    match d {
+        DType::F32 => "float32",
+        DType::U8 => "uint8",
+    }
 }
 
 fn poisoned<T>(_: T) -> PyErr {
-    pyo3::exceptions::PyRuntimeError::new_err(
-        "the batch is unusable after a panic in a previous call",
-    )
+    super::to_py(SimError::Internal(
+        "the batch is unusable after a panic in a previous call".into(),
+    ))
 }
 
 impl PyBatch {
     fn lock(&self) -> MutexGuard<'_, Batch> {
         self.batch.lock().unwrap_or_else(|e| e.into_inner())
     }
+}
 
-    fn obs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let d = PyDict::new(py);
-        let b = self.lock();
-        let n = b.num_envs();
-        for (spec, buf) in b.specs().zip(b.observations()) {
+type InfoOut<'py> = (
+    Bound<'py, PyDict>,
+    Bound<'py, PyAny>,
+    Bound<'py, PyAny>,
+    Bound<'py, PyAny>,
+);
+
+/// Moves the batch's observation and info buffers into numpy arrays (no copies): obs dict,
+/// and (info dict, reward, terminated, truncated).
+fn outputs<'py>(py: Python<'py>, b: &mut Batch) -> PyResult<(Bound<'py, PyDict>, InfoOut<'py>)> {
+    let n = b.num_envs();
+    let c = b.num_classes();
+    let shapes: Vec<(String, Vec<usize>)> = b
+        .specs()
+        .map(|s| {
             let mut shape = vec![n];
-            shape.extend(&spec.shape);
-            let arr = match buf {
-                ObsBuf::F32(v) => f32_array(py, v, &shape)?,
-                ObsBuf::U8(v) => PyArray1::from_slice(py, v).reshape(shape)?.into_any(),
-            };
-            d.set_item(&spec.name, arr)?;
-        }
-        Ok(d)
+            shape.extend(&s.shape);
+            (s.name.clone(), shape)
+        })
+        .collect();
+    let obs = PyDict::new(py);
+    for ((name, shape), buf) in shapes.into_iter().zip(b.take_observations()) {
+        let arr = match buf {
+            ObsBuf::F32(v) => v.into_pyarray(py).reshape(shape)?.into_any(),
+            ObsBuf::U8(v) => v.into_pyarray(py).reshape(shape)?.into_any(),
+        };
+        obs.set_item(name, arr)?;
     }
-
-    fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let b = self.lock();
-        let i = b.info();
-        let n = b.num_envs();
-        let d = PyDict::new(py);
-        macro_rules! put {
-            ($($f:ident),*) => { $( d.set_item(stringify!($f), PyArray1::from_slice(py, &i.$f))?; )* };
-        }
-        put!(
-            is_first,
-            target_class,
-            geodesic,
-            on_target,
-            collided,
-            success,
-            spl,
-            sna,
-            path_length,
-            num_actions,
-            collisions,
-            scene_index,
-            episode_id,
-            step
-        );
-        d.set_item(
-            "classes_present",
-            f32_array(py, &i.classes_present, &[n, b.num_classes()])?,
-        )?;
-        Ok(d)
+    let info: Info = b.take_info();
+    let d = PyDict::new(py);
+    macro_rules! put {
+        ($($f:ident),*) => { $( d.set_item(stringify!($f), info.$f.into_pyarray(py))?; )* };
     }
+    put!(
+        is_first,
+        target_class,
+        geodesic,
+        on_target,
+        collided,
+        success,
+        spl,
+        sna,
+        path_length,
+        num_actions,
+        collisions,
+        scene_index,
+        episode_id,
+        step
+    );
+    d.set_item(
+        "classes_present",
+        info.classes_present.into_pyarray(py).reshape([n, c])?,
+    )?;
+    Ok((
+        obs,
+        (
+            d,
+            info.reward.into_pyarray(py).into_any(),
+            info.terminated.into_pyarray(py).into_any(),
+            info.truncated.into_pyarray(py).into_any(),
+        ),
+    ))
 }
 
 /// Generates the scenes of a split (for pictures and inspection).
@@ -302,91 +304,43 @@ fn scene_set(py: Python<'_>, config_json: &str, split: &str) -> PyResult<Vec<PyS
     Ok(scenes.into_iter().map(|inner| PyScene { inner }).collect())
 }
 
-/// Samples `num` episodes of `split` and writes them as a gzip JSON dataset (atomically).
-/// Returns the number of episodes per scene id.
+/// Samples `num` episodes of `split` from the clips of `bank` flagged in `keep` and writes
+/// them as a gzip JSON dataset (atomically). Returns the number of episodes per scene id.
 #[pyfunction]
-#[pyo3(signature = (config_json, split, num, seed, class_ids, keep, num_classes, sound_bank, sound_split, path))]
+#[pyo3(name = "generate_dataset", signature = (config_json, split, num, seed, bank, keep, path, *, sound_bank, sound_split))]
 #[allow(clippy::too_many_arguments)]
-fn generate_dataset<'py>(
+fn generate_dataset_file<'py>(
     py: Python<'py>,
     config_json: &str,
     split: &str,
     num: usize,
     seed: u64,
-    class_ids: PyReadonlyArray1<'_, i64>,
+    bank: &PySoundBank,
     keep: PyReadonlyArray1<'_, bool>,
-    num_classes: usize,
+    path: PathBuf,
     sound_bank: String,
     sound_split: String,
-    path: PathBuf,
 ) -> PyResult<Bound<'py, PyDict>> {
     let cfg = EnvConfig::from_json(config_json).py_err()?;
-    let (_, pool) = clip_inputs(None, class_ids, keep, num_classes, 16000).py_err()?;
-    let split = split.to_string();
-    let ds = py
-        .detach(|| -> crate::Result<Dataset> {
-            let episodes = sample_in_split(&cfg, &split, None, num, seed, &pool)?;
-            let ds = Dataset {
-                version: 1,
-                scene_set: cfg.scenes.name.clone(),
-                scene_seed: cfg.scenes.seed,
-                split: split.clone(),
-                sound_bank,
-                sound_split,
-                seed,
-                num_sources: cfg.episode.num_sources,
-                min_spacing: cfg.episode.min_spacing,
-                episodes,
-            };
+    let pool = bank.inner.pool(keep.as_slice()?).py_err()?;
+    let counts = py
+        .detach(|| -> crate::Result<_> {
+            let ds = generate_dataset(&cfg, split, num, seed, &pool, &sound_bank, &sound_split)?;
             ds.save(&path)?;
-            Ok(ds)
+            Ok(episodes_per_scene(&ds.episodes))
         })
         .py_err()?;
     let d = PyDict::new(py);
-    for ep in &ds.episodes {
-        let c: usize = d
-            .get_item(&ep.scene_id)?
-            .map(|v| v.extract())
-            .transpose()?
-            .unwrap_or(0);
-        d.set_item(&ep.scene_id, c + 1)?;
+    for (scene, c) in counts {
+        d.set_item(scene, c)?;
     }
     Ok(d)
-}
-
-/// Episodes of `split` spread round-robin over its scenes, or all on scene `scene` (an index
-/// within the split).
-fn sample_in_split(
-    cfg: &EnvConfig,
-    split: &str,
-    scene: Option<usize>,
-    num: usize,
-    seed: u64,
-    pool: &ClipPool,
-) -> crate::Result<Vec<crate::episode::Episode>> {
-    if num == 0 {
-        return Err(SimError::argument("num", "expected at least 1 episode"));
-    }
-    let mut scenes = build_scenes(cfg, split)?;
-    if let Some(i) = scene {
-        if i >= scenes.len() {
-            return Err(SimError::argument(
-                "scene",
-                format!(
-                    "expected a scene index < {} in split {split}, got {i}",
-                    scenes.len()
-                ),
-            ));
-        }
-        scenes = vec![scenes.swap_remove(i)];
-    }
-    sample_dataset(cfg, &scenes, num, seed, pool)
 }
 
 /// Samples `num` episodes (as a JSON list) without writing a dataset: on scene index `scene`
 /// of the split if given, else round-robin over its scenes.
 #[pyfunction]
-#[pyo3(signature = (config_json, split, num, seed, class_ids, keep, num_classes, scene=None))]
+#[pyo3(signature = (config_json, split, num, seed, bank, keep, *, scene=None))]
 #[allow(clippy::too_many_arguments)]
 fn sample_episodes_json(
     py: Python<'_>,
@@ -394,25 +348,23 @@ fn sample_episodes_json(
     split: &str,
     num: usize,
     seed: u64,
-    class_ids: PyReadonlyArray1<'_, i64>,
+    bank: &PySoundBank,
     keep: PyReadonlyArray1<'_, bool>,
-    num_classes: usize,
     scene: Option<usize>,
 ) -> PyResult<String> {
     let cfg = EnvConfig::from_json(config_json).py_err()?;
-    let (_, pool) = clip_inputs(None, class_ids, keep, num_classes, 16000).py_err()?;
+    let pool = bank.inner.pool(keep.as_slice()?).py_err()?;
     let eps = py
-        .detach(|| sample_in_split(&cfg, split, scene, num, seed, &pool))
+        .detach(|| sample_episodes(&cfg, split, scene, num, seed, &pool))
         .py_err()?;
-    serde_json::to_string(&eps)
-        .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(e.to_string()))
+    json(&eps)
 }
 
 /// Loads a dataset file; returns its JSON text (validated).
 #[pyfunction]
 fn load_dataset_json(py: Python<'_>, path: PathBuf) -> PyResult<String> {
     let ds = py.detach(|| Dataset::load(&path)).py_err()?;
-    serde_json::to_string(&ds).map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(e.to_string()))
+    json(&ds)
 }
 
 /// Names of the registered sensors.
@@ -434,9 +386,10 @@ fn default_config_json() -> String {
 }
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PySoundBank>()?;
     m.add_class::<PyBatch>()?;
     m.add_function(wrap_pyfunction!(scene_set, m)?)?;
-    m.add_function(wrap_pyfunction!(generate_dataset, m)?)?;
+    m.add_function(wrap_pyfunction!(generate_dataset_file, m)?)?;
     m.add_function(wrap_pyfunction!(load_dataset_json, m)?)?;
     m.add_function(wrap_pyfunction!(sample_episodes_json, m)?)?;
     m.add_function(wrap_pyfunction!(sensor_names, m)?)?;

@@ -1,59 +1,67 @@
-//! PyO3 bindings (feature `python`, enabled by maturin). Thin: convert arguments, release the
-//! GIL around core calls, map [`SimError`] to Python exceptions in one place ([`to_py`]).
-//! Feature areas live in submodules, each with a `register` function.
+//! PyO3 bindings (feature `python`, enabled by maturin). Thin: convert arguments, call one core
+//! function with the GIL released, convert the result; every error goes through [`to_py`].
+//! Feature areas live in submodules, each with a `register` function; `python/savn/_sim.pyi`
+//! types the module.
 
 mod acoustics;
+mod batch;
+mod vision;
 
 use std::path::PathBuf;
 use std::sync::Arc;
 
 use pyo3::create_exception;
-use pyo3::exceptions::{PyFileNotFoundError, PyValueError};
+use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::nav::{NavConfig, NavGraph};
+use crate::resources::SceneEntry;
 use crate::scene::generate::{generate, LayoutKind};
 use crate::scene::Scene;
-use crate::sensors::SceneEntry;
 use crate::SimError;
 
-mod batch;
-mod vision;
-
+// Created under the `savn` module (re-exported by `savn/__init__.py`), so they print as
+// `savn.ConfigError` and pickle by that name (torchrun workers, multiprocessing).
 create_exception!(
-    _sim,
+    savn,
     SavnError,
     PyValueError,
     "Base class of savn's input errors."
 );
 create_exception!(
-    _sim,
+    savn,
     SceneError,
     SavnError,
     "A scene file or value is malformed."
 );
 create_exception!(
-    _sim,
+    savn,
     InfeasibleError,
     SavnError,
     "A scene cannot host what was asked."
 );
 create_exception!(
-    _sim,
+    savn,
     ConfigError,
     SavnError,
     "A configuration value is unknown or out of range."
 );
 create_exception!(
-    _sim,
+    savn,
     DatasetError,
     SavnError,
     "An episode dataset is malformed or truncated."
 );
-create_exception!(_sim, ActionError, SavnError, "An action array is invalid.");
-create_exception!(_sim, AudioError, SavnError, "Audio input is invalid.");
-create_exception!(_sim, VisionError, SavnError, "A vision request is invalid.");
+create_exception!(savn, ActionError, SavnError, "An action array is invalid.");
+create_exception!(savn, AudioError, SavnError, "Audio input is invalid.");
+create_exception!(savn, VisionError, SavnError, "A vision request is invalid.");
+create_exception!(
+    savn,
+    InternalError,
+    PyRuntimeError,
+    "An internal invariant of savn failed: a bug in savn, not in the input (please report it)."
+);
 
 /// The one mapping from core errors to Python exceptions.
 pub(crate) fn to_py(e: SimError) -> PyErr {
@@ -70,8 +78,8 @@ pub(crate) fn to_py(e: SimError) -> PyErr {
         SimError::Io { ref source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
             PyFileNotFoundError::new_err(msg)
         }
-        SimError::Io { .. } => pyo3::exceptions::PyOSError::new_err(msg),
-        SimError::Internal(_) => pyo3::exceptions::PyRuntimeError::new_err(msg),
+        SimError::Io { .. } => PyOSError::new_err(msg),
+        SimError::Internal(_) => InternalError::new_err(msg),
     }
 }
 
@@ -84,6 +92,13 @@ impl<T> IntoPy<T> for crate::Result<T> {
     fn py_err(self) -> PyResult<T> {
         self.map_err(to_py)
     }
+}
+
+/// A value as JSON text; a failure is an internal error (the core's types always serialise).
+pub(crate) fn json<T: serde::Serialize>(v: &T) -> PyResult<String> {
+    serde_json::to_string(v)
+        .map_err(|e| SimError::Internal(format!("JSON: {e}")))
+        .py_err()
 }
 
 /// A scene with its navigability graph (immutable, shared with the core without copies).
@@ -187,9 +202,11 @@ impl PyScene {
         self.inner.graph.check_node(node, "node").py_err()?;
         self.inner.graph.check_node(goal, "goal").py_err()?;
         if heading > 3 {
-            return Err(SavnError::new_err(format!(
-                "`heading`: expected 0..=3, got {heading}"
-            )));
+            return Err(SimError::argument(
+                "heading",
+                format!("expected 0..=3, got {heading}"),
+            ))
+            .py_err();
         }
         Ok(self
             .inner
@@ -241,11 +258,14 @@ fn scene_generate(
     grid_size: f64,
     agent_radius: f64,
 ) -> PyResult<PyScene> {
-    let k = LayoutKind::parse(kind).ok_or_else(|| {
-        SavnError::new_err(format!(
-            "`kind`: expected one of apartment, office, hotel, room, got {kind:?}"
-        ))
-    })?;
+    let k = LayoutKind::parse(kind)
+        .ok_or_else(|| {
+            SimError::argument(
+                "kind",
+                format!("expected one of apartment, office, hotel, room, got {kind:?}"),
+            )
+        })
+        .py_err()?;
     let nav = nav_config(grid_size, agent_radius).py_err()?;
     let id = id.unwrap_or_else(|| format!("{kind}-{seed}"));
     let s = generate(k, seed, &id).py_err()?;
@@ -279,6 +299,7 @@ fn _sim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("ActionError", py.get_type::<ActionError>())?;
     m.add("AudioError", py.get_type::<AudioError>())?;
     m.add("VisionError", py.get_type::<VisionError>())?;
+    m.add("InternalError", py.get_type::<InternalError>())?;
     m.add_class::<PyScene>()?;
     m.add_function(wrap_pyfunction!(scene_shoebox, m)?)?;
     m.add_function(wrap_pyfunction!(scene_generate, m)?)?;

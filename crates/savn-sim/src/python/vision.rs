@@ -1,17 +1,16 @@
 //! Bindings of the renderer: `savn._sim.Renderer` (one scene, one camera) for notebooks,
 //! tests, pictures and benchmarks. The batch env uses the `rgb` / `depth` / `semantic` sensors.
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use numpy::{IntoPyArray, PyArrayMethods, PyReadonlyArray1, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use rayon::prelude::*;
 
 use super::{to_py, IntoPy, PyScene};
-use crate::sensors::SceneEntry;
+use crate::resources::SceneEntry;
 use crate::vision::{
-    Camera, FrameMut, RenderScratch, Renderer, VisionConfig, VisionScene, SEMANTIC_CLASSES,
+    render_many, Camera, FrameMut, Renderer, VisionConfig, VisionScene, SEMANTIC_CLASSES,
 };
 use crate::SimError;
 
@@ -23,6 +22,8 @@ pub struct PyRenderer {
     entry: Arc<SceneEntry>,
     scene: VisionScene,
     renderer: Renderer,
+    /// Worker pools by thread count, built on first use and kept (not one per call).
+    pools: Mutex<Vec<(usize, Arc<rayon::ThreadPool>)>>,
 }
 
 struct Batch {
@@ -52,49 +53,35 @@ impl PyRenderer {
         Ok(b)
     }
 
-    /// Renders frame k of `cams` into the k-th frame-sized chunk of each buffer of `out`.
+    /// Renders frame k of `cams` into the k-th frame-sized chunk of each buffer of `out`, on
+    /// this renderer's pool of `num_threads` workers (0 = one per core).
     fn render_into(
         &self,
         cams: &[Camera],
         num_threads: usize,
         out: &mut FrameMut<'_>,
     ) -> crate::Result<()> {
-        let px = self.renderer.config().width * self.renderer.config().height;
-        let n = cams.len();
-        if out.rgb.len() != 3 * px * n
-            || out.depth.len() != px * n
-            || out.semantic.len() != px * n
-            || out.material.len() != px * n
-        {
-            return Err(SimError::Internal("render_into: buffer sizes".into()));
+        if cams.len() <= 1 {
+            // A single frame needs no workers.
+            return render_many(&self.renderer, &self.scene, cams, out);
         }
-        let work = || -> crate::Result<()> {
-            out.rgb
-                .par_chunks_mut(3 * px)
-                .zip(out.depth.par_chunks_mut(px))
-                .zip(out.semantic.par_chunks_mut(px))
-                .zip(out.material.par_chunks_mut(px))
-                .zip(cams.par_iter())
-                .try_for_each_init(
-                    RenderScratch::default,
-                    |scratch, ((((rgb, d), s), m), cam)| {
-                        let mut frame = FrameMut {
-                            rgb,
-                            depth: d,
-                            semantic: s,
-                            material: m,
-                        };
-                        self.renderer.render(&self.scene, cam, scratch, &mut frame)
-                    },
-                )
-        };
-        // A single frame needs no workers; 0 threads = one per core (rayon's default).
-        let threads = if n <= 1 { 1 } else { num_threads };
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .map_err(|e| SimError::Internal(e.to_string()))?;
-        pool.install(work)
+        self.pool(num_threads)?
+            .install(|| render_many(&self.renderer, &self.scene, cams, out))
+    }
+
+    fn pool(&self, num_threads: usize) -> crate::Result<Arc<rayon::ThreadPool>> {
+        let mut pools = self.pools.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, p)) = pools.iter().find(|(n, _)| *n == num_threads) {
+            return Ok(p.clone());
+        }
+        let p = Arc::new(
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(num_threads)
+                .build()
+                .map_err(|e| SimError::Internal(format!("thread pool: {e}")))?,
+        );
+        pools.push((num_threads, p.clone()));
+        Ok(p)
     }
 
     fn to_dict<'py>(
@@ -148,6 +135,7 @@ impl PyRenderer {
             entry: scene.inner.clone(),
             scene: VisionScene::new(&scene.inner.scene),
             renderer,
+            pools: Mutex::new(Vec::new()),
         })
     }
 

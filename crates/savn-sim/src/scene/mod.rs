@@ -82,9 +82,6 @@ impl RoomType {
         RoomType::Lobby,
         RoomType::Room,
     ];
-    pub fn index(self) -> usize {
-        RoomType::ALL.iter().position(|&r| r == self).unwrap_or(0)
-    }
 }
 
 /// A rectangular room (an L-shaped space is two rooms with the same name).
@@ -431,9 +428,6 @@ impl Scene {
     }
     pub fn opening_material(&self, opening: usize) -> &Material {
         &self.resolved.table[self.resolved.opening[opening]]
-    }
-    pub fn box_material(&self, b: usize) -> &Material {
-        &self.resolved.table[self.resolved.boxes[b]]
     }
     pub fn box_material_index(&self, b: usize) -> usize {
         self.resolved.boxes[b]

@@ -11,12 +11,14 @@
 //! - [`VisionConfig`]: camera and depth parameters (checked by [`VisionConfig::check`]).
 //! - [`VisionScene`]: a scene prepared for rendering (panels, boxes, rooms, surface styles).
 //! - [`Renderer`]: per-resolution tables and [`Renderer::render`] into a [`FrameMut`].
-//! - Sensors `rgb`, `depth`, `semantic` ([`sensor`]) share one render per env and step.
+//! - [`SceneViews`]: one renderer over a batch's prepared scenes; [`render_many`]: many
+//!   frames of one scene in parallel. The `rgb`, `depth` and `semantic` sensors
+//!   (`crate::sensors`) share one render per env and step.
 
 mod render;
 mod scene;
-pub mod sensor;
 mod texture;
+mod views;
 
 use serde::{Deserialize, Serialize};
 
@@ -24,6 +26,7 @@ use crate::error::{Result, SimError};
 
 pub use render::{Camera, Frame, FrameMut, RenderScratch, Renderer};
 pub use scene::{semantic_class, VisionScene, SEMANTIC_CLASSES};
+pub use views::{render_many, SceneViews};
 
 /// Largest accepted image side in pixels.
 pub const MAX_RESOLUTION: usize = 4096;

@@ -1,0 +1,66 @@
+"""`savn bench nav`: batch env steps per second with random actions, per thread count."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from savn.config import Config, load_config
+
+
+def run(
+    cfg: Config, num_envs: int, steps: int, threads: list[int], sensors: list[str], out
+) -> list[dict]:
+    """Steps a batch of `num_envs` envs `steps` times per thread count (after 50 warm-up
+    steps) rendering `sensors`; prints a table, writes JSON to `out`, returns the rows."""
+    from tqdm import tqdm
+
+    from savn.envs import SavnVectorEnv
+
+    rng = np.random.default_rng(0)
+    rows = []
+    for t in threads:
+        c = load_config(cfg, [f"env.num_threads={t}", f"env.sensors=[{','.join(sensors)}]"])
+        env = SavnVectorEnv(c, num_envs)
+        env.reset(seed=0)
+        acts = rng.integers(0, 4, size=(steps, num_envs))
+        for a in acts[:50]:
+            env.step(a)
+        t0 = time.perf_counter()
+        for a in tqdm(acts, desc=f"bench nav, {t} thread(s)", leave=False):
+            env.step(a)
+        dt = time.perf_counter() - t0
+        rows.append(
+            {
+                "threads": t,
+                "envs": num_envs,
+                "sensors": sensors,
+                "batch_steps": steps,
+                "env_steps_per_s": num_envs * steps / dt,
+                "batch_steps_per_s": steps / dt,
+            }
+        )
+        env.close()
+    base = rows[0]["env_steps_per_s"]
+    print(f"{'threads':>7} {'envs':>5} {'env steps/s':>12} {'batch steps/s':>14} {'vs first':>9}")
+    for r in rows:
+        print(
+            f"{r['threads']:>7} {r['envs']:>5} {r['env_steps_per_s']:>12.0f} "
+            f"{r['batch_steps_per_s']:>14.0f} {r['env_steps_per_s'] / base:>8.2f}x"
+        )
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "date": time.strftime("%Y-%m-%d"),
+    }
+    out.write_text(json.dumps({"bench": "nav", "meta": meta, "results": rows}, indent=2))
+    print(f"wrote {out}")
+    return rows

@@ -1,0 +1,51 @@
+"""Episode datasets: sample them on the scenes of a split, write and read them (gzip JSON).
+
+Sampling runs in the Rust core (the 1.5 m rule, reachability, distinct classes; deterministic
+in (seed, scene, index)); this module only resolves the config's sound bank and split.
+"""
+
+from __future__ import annotations
+
+import json
+from os import PathLike
+from typing import Any
+
+from savn import _sim
+from savn.config import Config
+from savn.envs import core_bank, sound_inputs
+
+
+def scene_set(cfg: Config, split: str) -> list:
+    """The scenes of `split` of the config's scene set (`savn.scene.Scene`, with graphs)."""
+    return _sim.scene_set(cfg.env_json(), split)
+
+
+def _request(cfg: Config, split: str, num: int, seed: int) -> tuple:
+    """The leading arguments of the core's samplers: config, split, count, seed, labels, pool."""
+    _, _, keep = sound_inputs(cfg, split)
+    return (cfg.env_json(), split, int(num), int(seed), core_bank(cfg, with_clips=False), keep)
+
+
+def generate(cfg: Config, split: str, num: int, seed: int, out: str | PathLike) -> dict[str, int]:
+    """Samples `num` episodes round-robin over the scenes of `split` and writes them to `out`
+    (atomically). Returns the number of episodes per scene id."""
+    bank = sound_inputs(cfg, split)[0]
+    return _sim.generate_dataset(
+        *_request(cfg, split, num, seed),
+        str(out),
+        sound_bank=bank.name,
+        sound_split=cfg.sounds.split,
+    )
+
+
+def load(path: str | PathLike) -> dict[str, Any]:
+    """A dataset file as a dict (`episodes`, `split`, `num_sources`, ...), validated."""
+    return json.loads(_sim.load_dataset_json(str(path)))
+
+
+def sample(
+    cfg: Config, split: str, num: int, seed: int, scene: int | None = None
+) -> list[dict[str, Any]]:
+    """`num` episodes of `split` without writing a dataset: all on scene index `scene` of the
+    split if given, else round-robin over its scenes."""
+    return json.loads(_sim.sample_episodes_json(*_request(cfg, split, num, seed), scene=scene))
