@@ -255,10 +255,6 @@ impl Batch {
     pub fn info(&self) -> &Info {
         &self.info
     }
-    /// Moves the info of the last call out (no copy); the next call allocates anew.
-    pub fn take_info(&mut self) -> Info {
-        std::mem::take(&mut self.info)
-    }
     /// The episode env `i` is playing.
     pub fn episode(&self, i: usize) -> Result<&Episode> {
         self.slots.get(i).map(|s| &s.state.episode).ok_or_else(|| {
@@ -318,9 +314,6 @@ impl Batch {
     }
 
     fn run(&mut self, actions: Option<&[i64]>, n: usize) -> Result<()> {
-        if self.info.reward.len() != n {
-            self.resize_info();
-        }
         if self.obs.len() != self.sensors.len()
             || self
                 .obs

@@ -4,7 +4,8 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use numpy::{
-    IntoPyArray, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods,
+    IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
+    PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -169,8 +170,9 @@ impl PyBatch {
         Ok((obs, info.0))
     }
 
-    /// Steps every env; returns (obs, reward, terminated, truncated, info). The arrays are
-    /// the batch's own buffers handed to numpy (no copy); the next step writes new ones.
+    /// Steps every env; returns (obs, reward, terminated, truncated, info). The observation
+    /// arrays are the batch's own buffers handed to numpy (no copy); the next step writes new
+    /// ones, so they stay valid.
     fn step<'py>(
         &mut self,
         py: Python<'py>,
@@ -239,8 +241,8 @@ type InfoOut<'py> = (
     Bound<'py, PyAny>,
 );
 
-/// Moves the batch's observation and info buffers into numpy arrays (no copies): obs dict,
-/// and (info dict, reward, terminated, truncated).
+/// The outputs of the last call: the observation buffers moved into numpy (no copy) as the
+/// obs dict, and (info dict, reward, terminated, truncated).
 fn outputs<'py>(py: Python<'py>, b: &mut Batch) -> PyResult<(Bound<'py, PyDict>, InfoOut<'py>)> {
     let n = b.num_envs();
     let c = b.num_classes();
@@ -260,10 +262,12 @@ fn outputs<'py>(py: Python<'py>, b: &mut Batch) -> PyResult<(Bound<'py, PyDict>,
         };
         obs.set_item(name, arr)?;
     }
-    let info: Info = b.take_info();
+    // The info arrays are a few hundred bytes each: copying them (and keeping the batch's
+    // buffers) is cheaper than handing numpy a fresh allocation per array per step.
+    let info: &Info = b.info();
     let d = PyDict::new(py);
     macro_rules! put {
-        ($($f:ident),*) => { $( d.set_item(stringify!($f), info.$f.into_pyarray(py))?; )* };
+        ($($f:ident),*) => { $( d.set_item(stringify!($f), PyArray1::from_slice(py, &info.$f))?; )* };
     }
     put!(
         is_first,
@@ -283,15 +287,15 @@ fn outputs<'py>(py: Python<'py>, b: &mut Batch) -> PyResult<(Bound<'py, PyDict>,
     );
     d.set_item(
         "classes_present",
-        info.classes_present.into_pyarray(py).reshape([n, c])?,
+        PyArray1::from_slice(py, &info.classes_present).reshape([n, c])?,
     )?;
     Ok((
         obs,
         (
             d,
-            info.reward.into_pyarray(py).into_any(),
-            info.terminated.into_pyarray(py).into_any(),
-            info.truncated.into_pyarray(py).into_any(),
+            PyArray1::from_slice(py, &info.reward).into_any(),
+            PyArray1::from_slice(py, &info.terminated).into_any(),
+            PyArray1::from_slice(py, &info.truncated).into_any(),
         ),
     ))
 }
