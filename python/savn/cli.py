@@ -14,6 +14,7 @@ COMMAND_MODULES = [
     "savn.commands.data",
     "savn.commands.vision",
     "savn.commands.audio",
+    "savn.commands.train",
 ]
 
 GROUPS = {

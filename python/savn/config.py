@@ -7,6 +7,11 @@ Sections:
 - `sounds`: which sound bank the sources play (`synth` | `esc50` | a prepared bank folder) and
   which split of it (`heard` | `unheard`);
 - `episodes`: dataset generation defaults;
+- `model`: which agent and its architecture (`savn.models`);
+- `ppo`: the one recurrent PPO (`savn.rl.ppo`), SoundSpaces' Replica values by default;
+- `train`: frame budget, envs, evaluation and checkpoint cadence, device, threads;
+- `eval`: evaluation defaults (`savn eval`);
+- `extractor`: pre-training of the U-Net target extractor (`savn pretrain-extractor`);
 - `run_dir`: where outputs of a command go.
 """
 
@@ -46,26 +51,171 @@ class EpisodesConfig:
 
 
 @dataclass
+class ModelConfig:
+    """The agent (`savn.models.AGENTS`) and its architecture."""
+
+    agent: str = "avnav-label"
+    # Visual sensors the visual CNN sees, stacked as channels (rgb, depth); [] = no vision.
+    visual: list[str] = field(default_factory=lambda: ["rgb"])
+    hidden_size: int = 512
+    # Disentanglers: features per class block (10 classes x 64 = 640) and the weight alpha of
+    # the regulariser alpha * ||h (.) b||^2 on the blocks of absent classes.
+    class_block: int = 64
+    alpha: float = 0.01
+    # Extractor agent: the pre-trained U-Net (`savn pretrain-extractor`), frozen.
+    extractor_checkpoint: str | None = None
+
+
+@dataclass
+class PPOConfig:
+    """Recurrent PPO; defaults are SoundSpaces' Replica AV-Nav values."""
+
+    rollout_steps: int = 150
+    epochs: int = 4
+    num_minibatches: int = 4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.1
+    clip_decay: bool = True
+    clip_value: bool = True
+    value_coef: float = 0.5
+    entropy_coef: float = 0.2
+    lr: float = 2.5e-4
+    adam_eps: float = 1e-5
+    lr_decay: bool = True
+    max_grad_norm: float = 0.5
+    norm_adv: bool = True
+    # Auxiliary stop loss: binary cross-entropy between the policy's P(Stop) and the privileged
+    # `on_target` flag, at training time only (0 disables it). See docs/training.md.
+    stop_coef: float = 1.0
+
+
+@dataclass
+class TrainConfig:
+    frames: int = 2_000_000
+    num_envs: int = 16
+    seed: int = 0
+    device: str = "auto"
+    # Validation every `eval_every` updates on `eval_episodes` episodes of `eval_split`
+    # (0: never); the best checkpoint is the one with the highest val SPL.
+    eval_every: int = 20
+    eval_episodes: int = 100
+    eval_split: str = "val"
+    checkpoint_every: int = 10
+    # Wall-clock limit (minutes, 0 = none): the run stops at the first update boundary past it,
+    # with a checkpoint and a validation, as if its budget were spent.
+    max_minutes: float = 0.0
+    # 0 = the cores this process may use; torch and rayon take turns within a step.
+    torch_threads: int = 0
+    env_threads: int = 0
+
+
+@dataclass
+class EvalConfig:
+    episodes: int = 500
+    split: str = "val"
+    num_envs: int = 16
+    seed: int = 0
+    greedy: bool = False
+
+
+@dataclass
+class ExtractorConfig:
+    """Pre-training of the class-conditional U-Net extractor."""
+
+    train_examples: int = 24000
+    val_examples: int = 2400
+    # Sources per mixture, drawn evenly among these counts.
+    num_sources: list[int] = field(default_factory=lambda: [2, 3])
+    # Random actions between samples of one env (decorrelates consecutive examples).
+    decorrelate_steps: int = 3
+    epochs: int = 10
+    batch_size: int = 64
+    lr: float = 1e-3
+    base_channels: int = 32
+    # The ratio mask lies in [0, mask_max] (a sigmoid scaled by mask_max).
+    mask_max: float = 2.0
+    seed: int = 0
+
+
+@dataclass
 class Config:
     env: dict[str, Any] = field(default_factory=dict)
     sounds: SoundsConfig = field(default_factory=SoundsConfig)
     episodes: EpisodesConfig = field(default_factory=EpisodesConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    extractor: ExtractorConfig = field(default_factory=ExtractorConfig)
     run_dir: str = "runs/default"
-    # Sections owned by later stages (train, eval, ...) are kept as plain dicts.
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def env_json(self) -> str:
         return json.dumps(self.env)
 
     def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        extra = d.pop("extra")
-        d.update(extra)
-        return d
+        return dataclasses.asdict(self)
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
 
 
-SECTIONS = {"sounds": SoundsConfig, "episodes": EpisodesConfig}
-EXTRA_SECTIONS = ("train", "eval", "model", "ppo", "extractor")
+SECTIONS = {
+    "sounds": SoundsConfig,
+    "episodes": EpisodesConfig,
+    "model": ModelConfig,
+    "ppo": PPOConfig,
+    "train": TrainConfig,
+    "eval": EvalConfig,
+    "extractor": ExtractorConfig,
+}
+
+
+def _typed(where: str, value: Any, default: Any) -> Any:
+    """`value` converted to the type of the field's `default`, or a ConfigError naming it."""
+    want = type(default)
+    if default is None:  # optional string fields
+        if value is None or isinstance(value, str):
+            return value
+        raise ConfigError(f"config `{where}`: expected a string or null, got {value!r}")
+    if want is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"config `{where}`: expected true or false, got {value!r}")
+    if want is int:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"config `{where}`: expected an integer, got {value!r}")
+        if isinstance(value, float) and not value.is_integer():
+            raise ConfigError(f"config `{where}`: expected an integer, got {value!r}")
+        return int(value)
+    if want is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"config `{where}`: expected a number, got {value!r}")
+        return float(value)
+    if want is list:
+        if not isinstance(value, list):
+            raise ConfigError(f"config `{where}`: expected a list, got {value!r}")
+        return list(value)
+    if want is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"config `{where}`: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def _section(name: str, cls, sec: Any):
+    if not isinstance(sec, dict):
+        raise ConfigError(f"config `{name}`: expected a mapping, got {type(sec).__name__}")
+    defaults = cls()
+    names = {f.name for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for k, v in sec.items():
+        if k not in names:
+            raise ConfigError(
+                f"config `{name}.{k}`: unknown key; expected one of: {', '.join(sorted(names))}"
+            )
+        kwargs[k] = _typed(f"{name}.{k}", v, getattr(defaults, k))
+    return cls(**kwargs)
 
 
 def default_env() -> dict[str, Any]:
@@ -100,7 +250,7 @@ def _parse_override(item: str) -> tuple[list[str], Any]:
 def from_dict(d: dict[str, Any]) -> Config:
     """Builds a Config from a plain dict (the YAML content), validating every key."""
     d = dict(d or {})
-    known = {"env", "run_dir", *SECTIONS, *EXTRA_SECTIONS}
+    known = {"env", "run_dir", *SECTIONS}
     for k in d:
         if k not in known:
             raise ConfigError(
@@ -110,21 +260,11 @@ def from_dict(d: dict[str, Any]) -> Config:
     if not isinstance(env, dict):
         raise ConfigError(f"config `env`: expected a mapping, got {type(env).__name__}")
     _check_keys(env, default_env(), "env.")
-    kwargs: dict[str, Any] = {"env": env, "extra": {}}
+    kwargs: dict[str, Any] = {"env": env}
     for name, cls in SECTIONS.items():
-        sec = d.pop(name, None) or {}
-        if not isinstance(sec, dict):
-            raise ConfigError(f"config `{name}`: expected a mapping, got {type(sec).__name__}")
-        names = {f.name for f in dataclasses.fields(cls)}
-        for k in sec:
-            if k not in names:
-                raise ConfigError(
-                    f"config `{name}.{k}`: unknown key; expected one of: {', '.join(sorted(names))}"
-                )
-        kwargs[name] = cls(**sec)
+        kwargs[name] = _section(name, cls, d.pop(name, None) or {})
     if "run_dir" in d:
         kwargs["run_dir"] = str(d.pop("run_dir"))
-    kwargs["extra"] = d
     cfg = Config(**kwargs)
     validate(cfg)
     return cfg
@@ -139,8 +279,83 @@ def validate(cfg: Config) -> None:
         raise ConfigError(
             f"config `episodes.num`: expected a positive integer, got {cfg.episodes.num!r}"
         )
+    _positive(cfg, "ppo.rollout_steps", "ppo.epochs", "ppo.num_minibatches", "train.num_envs")
+    _positive(cfg, "model.hidden_size", "model.class_block", "eval.episodes", "eval.num_envs")
+    _positive(cfg, "extractor.train_examples", "extractor.val_examples", "extractor.epochs")
+    _positive(cfg, "extractor.batch_size", "extractor.base_channels", "train.frames")
+    for key in ("ppo.gamma", "ppo.gae_lambda"):
+        v = _get(cfg, key)
+        if not 0.0 <= v <= 1.0:
+            raise ConfigError(f"config `{key}`: expected a value in [0, 1], got {v!r}")
+    for key in ("ppo.clip", "ppo.lr", "ppo.adam_eps", "ppo.max_grad_norm", "extractor.lr"):
+        v = _get(cfg, key)
+        if not v > 0.0:
+            raise ConfigError(f"config `{key}`: expected a positive number, got {v!r}")
+    for key in (
+        "ppo.value_coef",
+        "ppo.entropy_coef",
+        "ppo.stop_coef",
+        "model.alpha",
+        "train.max_minutes",
+    ):
+        v = _get(cfg, key)
+        if not v >= 0.0:
+            raise ConfigError(f"config `{key}`: expected a number >= 0, got {v!r}")
+    for key in ("train.eval_every", "train.checkpoint_every", "train.eval_episodes"):
+        if _get(cfg, key) < 0:
+            raise ConfigError(f"config `{key}`: expected an integer >= 0, got {_get(cfg, key)!r}")
+    for key in ("train.torch_threads", "train.env_threads", "extractor.decorrelate_steps"):
+        if _get(cfg, key) < 0:
+            raise ConfigError(f"config `{key}`: expected an integer >= 0, got {_get(cfg, key)!r}")
+    for key in ("train.eval_split", "eval.split"):
+        if _get(cfg, key) not in ("train", "val", "test"):
+            raise ConfigError(
+                f"config `{key}`: expected train, val or test, got {_get(cfg, key)!r}"
+            )
+    if cfg.train.device not in ("auto", "cpu") and not cfg.train.device.startswith("cuda"):
+        raise ConfigError(
+            f"config `train.device`: expected auto, cpu or cuda[:N], got {cfg.train.device!r}"
+        )
+    for i, v in enumerate(cfg.model.visual):
+        if v not in ("rgb", "depth"):
+            raise ConfigError(f"config `model.visual[{i}]`: expected rgb or depth, got {v!r}")
+    if not cfg.extractor.num_sources or any(
+        not isinstance(n, int) or n < 1 for n in cfg.extractor.num_sources
+    ):
+        raise ConfigError(
+            f"config `extractor.num_sources`: expected a list of source counts >= 1, "
+            f"got {cfg.extractor.num_sources!r}"
+        )
+    if not cfg.extractor.mask_max > 0:
+        raise ConfigError(
+            f"config `extractor.mask_max`: expected a positive number, got "
+            f"{cfg.extractor.mask_max!r}"
+        )
     # The Rust core checks the env section's types and ranges, naming the field.
     _sim.check_env_config(json.dumps(cfg.env))
+
+
+def _get(cfg: Config, key: str):
+    sec, name = key.split(".")
+    return getattr(getattr(cfg, sec), name)
+
+
+def _positive(cfg: Config, *keys: str) -> None:
+    for key in keys:
+        v = _get(cfg, key)
+        if v < 1:
+            raise ConfigError(f"config `{key}`: expected a positive integer, got {v!r}")
+
+
+def env_value(cfg: Config, key: str):
+    """An env field (dotted, e.g. `episode.num_sources`) as the core resolves it: the config's
+    value, else the core's default (one source of defaults)."""
+    cur: Any = cfg.env
+    dflt: Any = default_env()
+    for k in key.split("."):
+        dflt = dflt[k]
+        cur = cur.get(k) if isinstance(cur, dict) else None
+    return dflt if cur is None else cur
 
 
 def load_config(

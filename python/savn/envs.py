@@ -131,6 +131,16 @@ class SavnVectorEnv(gym.vector.VectorEnv):
         """The scenes of this batch (`savn.scene.Scene`, with `.graph()`)."""
         return self._sim.scenes()
 
+    def get_state(self) -> str:
+        """The batch's resumable state (JSON: episodes, poses, counters, RNG positions)."""
+        return self._sim.snapshot()
+
+    def set_state(self, state: str) -> None:
+        """Continues exactly from a `get_state()` of an env of the same config and size; the
+        next `step` gives what it would have given then."""
+        self._sim.restore(state)
+        self._needs_reset = False
+
     def close_extras(self, **kwargs):
         self._sim = None
 

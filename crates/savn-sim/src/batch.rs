@@ -9,6 +9,7 @@ use std::any::Any;
 use std::sync::Arc;
 
 use rand::Rng;
+use rand_chacha::rand_core::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
@@ -61,6 +62,23 @@ pub struct Info {
 pub enum ObsBuf {
     F32(Vec<f32>),
     U8(Vec<u8>),
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SlotSnapshot {
+    env: crate::env::EnvSnapshot,
+    rng_seed: [u8; 32],
+    rng_stream: u64,
+    rng_word_pos: u128,
+    cursor: usize,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BatchSnapshot {
+    seed: u64,
+    envs: Vec<SlotSnapshot>,
 }
 
 struct Slot {
@@ -282,6 +300,82 @@ impl Batch {
         self.run(None, n)
     }
 
+    /// The batch's resumable state as JSON: per env its episode, pose, counters and RNG
+    /// position. `restore` of it continues every env exactly (same episodes, observations and
+    /// rewards), which is what a training run needs to resume bit for bit.
+    pub fn snapshot(&self) -> String {
+        let envs = self
+            .slots
+            .iter()
+            .map(|s| SlotSnapshot {
+                env: s.state.snapshot(),
+                rng_seed: s.rng.get_seed(),
+                rng_stream: s.rng.get_stream(),
+                rng_word_pos: s.rng.get_word_pos(),
+                cursor: s.cursor,
+            })
+            .collect();
+        serde_json::to_string(&BatchSnapshot {
+            seed: self.cfg.seed,
+            envs,
+        })
+        .unwrap_or_default()
+    }
+
+    /// Restores a state written by `snapshot` on a batch of the same config and size. The
+    /// observations are recomputed from the restored poses (the sensors are pure functions of
+    /// the state), so they equal the ones the snapshot was taken after.
+    pub fn restore(&mut self, json: &str) -> Result<()> {
+        let snap: BatchSnapshot = serde_json::from_str(json).map_err(|e| SimError::Argument {
+            field: "state".into(),
+            reason: format!("not a batch snapshot: {e}"),
+        })?;
+        if snap.envs.len() != self.slots.len() {
+            return Err(SimError::Argument {
+                field: "state.envs".into(),
+                reason: format!(
+                    "snapshot of {} envs, this batch has {}",
+                    snap.envs.len(),
+                    self.slots.len()
+                ),
+            });
+        }
+        let mut states = Vec::with_capacity(snap.envs.len());
+        for (i, e) in snap.envs.iter().enumerate() {
+            let entry = self.res.scenes.get(e.env.scene_index).ok_or_else(|| {
+                SimError::Argument {
+                    field: format!("state.envs[{i}].scene_index"),
+                    reason: format!(
+                        "expected < {} (the batch's scenes), got {}",
+                        self.res.scenes.len(),
+                        e.env.scene_index
+                    ),
+                }
+            })?;
+            if entry.scene.id != e.env.episode.scene_id {
+                return Err(SimError::Argument {
+                    field: format!("state.envs[{i}].episode.scene_id"),
+                    reason: format!(
+                        "`{}` but the batch's scene {} is `{}` (another config?)",
+                        e.env.episode.scene_id, e.env.scene_index, entry.scene.id
+                    ),
+                });
+            }
+            check_episode(&e.env.episode, &entry.graph, &self.res.bank)?;
+            states.push(EnvState::from_snapshot(&entry.graph, e.env.clone())?);
+        }
+        self.cfg.seed = snap.seed;
+        for ((slot, state), e) in self.slots.iter_mut().zip(states).zip(snap.envs) {
+            slot.state = state;
+            slot.rng = ChaCha8Rng::from_seed(e.rng_seed);
+            slot.rng.set_stream(e.rng_stream);
+            slot.rng.set_word_pos(e.rng_word_pos);
+            slot.cursor = e.cursor;
+        }
+        let n = self.slots.len();
+        self.run(Some(&[]), n)
+    }
+
     /// Steps every env with `actions[i]` (0..4). Envs whose episode ended on the previous call
     /// ignore their action and start the next episode (next-step autoreset).
     pub fn step(&mut self, actions: &[i64]) -> Result<()> {
@@ -330,11 +424,15 @@ impl Batch {
                 .enumerate()
                 .map(|(i, (slot, outs))| {
                     let mut row = Row::default();
+                    // None: reset every env; Some(empty): observe the current states only.
                     let restart = match actions {
                         None => true,
+                        Some(a) if a.is_empty() => false,
                         Some(_) => slot.state.done,
                     };
-                    if restart {
+                    if actions.is_some_and(|a| a.is_empty()) {
+                        // Observation only (restore): the state is as it was.
+                    } else if restart {
                         let (si, ep) =
                             next_episode(cfg, res, source, n, &mut slot.rng, i, &mut slot.cursor)?;
                         slot.state.restart(si, &res.scenes[si].graph, ep)?;

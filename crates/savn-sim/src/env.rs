@@ -8,7 +8,7 @@ use crate::error::{Result, SimError};
 use crate::nav::{NavGraph, Pose, MOVE_FORWARD, NUM_ACTIONS, STOP};
 
 /// Metrics of a finished episode.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeMetrics {
     /// 1 if the agent called Stop on the target node.
     pub success: f32,
@@ -34,6 +34,20 @@ pub struct StepResult {
     pub truncated: bool,
     /// The last forward move was blocked.
     pub collided: bool,
+}
+
+/// What `EnvState::snapshot` keeps: enough to continue an episode exactly.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvSnapshot {
+    pub scene_index: usize,
+    pub episode: Episode,
+    pub pose: Pose,
+    pub step: u32,
+    pub path_length: f64,
+    pub collisions: u32,
+    pub done: bool,
+    pub metrics: EpisodeMetrics,
 }
 
 /// One environment.
@@ -104,6 +118,43 @@ impl EnvState {
         self.done = false;
         self.metrics = EpisodeMetrics::default();
         Ok(())
+    }
+
+    /// The resumable part of this env's state (everything but the derived geodesic field).
+    pub fn snapshot(&self) -> EnvSnapshot {
+        EnvSnapshot {
+            scene_index: self.scene_index,
+            episode: self.episode.clone(),
+            pose: self.pose,
+            step: self.step,
+            path_length: self.path_length,
+            collisions: self.collisions,
+            done: self.done,
+            metrics: self.metrics,
+        }
+    }
+
+    /// Rebuilds a state from `snap` (as `snapshot` wrote it) in the scene whose graph is `graph`.
+    pub fn from_snapshot(graph: &NavGraph, snap: EnvSnapshot) -> Result<EnvState> {
+        if snap.pose.node as usize >= graph.num_nodes() || snap.pose.heading > 3 {
+            return Err(SimError::Argument {
+                field: "state.envs[].pose".into(),
+                reason: format!(
+                    "pose (node {}, heading {}) outside the scene's graph of {} nodes",
+                    snap.pose.node,
+                    snap.pose.heading,
+                    graph.num_nodes()
+                ),
+            });
+        }
+        let mut s = EnvState::reset(snap.scene_index, graph, snap.episode)?;
+        s.pose = snap.pose;
+        s.step = snap.step;
+        s.path_length = snap.path_length;
+        s.collisions = snap.collisions;
+        s.done = snap.done;
+        s.metrics = snap.metrics;
+        Ok(s)
     }
 
     /// Geodesic distance (m) from the agent to the target.

@@ -214,6 +214,16 @@ impl PyBatch {
     }
 
     /// The episode env `i` is playing, as JSON.
+    /// The batch's resumable state (JSON): episodes, poses, counters, RNG positions.
+    fn snapshot(&self, py: Python<'_>) -> String {
+        py.detach(|| self.lock().snapshot())
+    }
+
+    /// Restores a `snapshot` of a batch of the same config and size.
+    fn restore(&self, py: Python<'_>, state: &str) -> PyResult<()> {
+        py.detach(|| self.lock().restore(state)).py_err()
+    }
+
     fn episode_json(&self, i: usize) -> PyResult<String> {
         let b = self.lock();
         let ep = b.episode(i).py_err()?;

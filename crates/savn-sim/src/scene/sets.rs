@@ -17,6 +17,9 @@ pub struct SceneSetConfig {
     pub train: usize,
     pub val: usize,
     pub test: usize,
+    /// Layout kinds the scenes cycle through (`apartment`, `office`, `hotel`, `room`); empty
+    /// means the default Replica-like cycle (apartment, office, apartment, hotel, apartment, room).
+    pub kinds: Vec<String>,
 }
 
 impl Default for SceneSetConfig {
@@ -27,6 +30,7 @@ impl Default for SceneSetConfig {
             train: 9,
             val: 4,
             test: 5,
+            kinds: Vec::new(),
         }
     }
 }
@@ -50,6 +54,14 @@ impl SceneSetConfig {
                 format!("expected `procedural`, got `{}`", self.name),
             ));
         }
+        for (i, k) in self.kinds.iter().enumerate() {
+            if LayoutKind::parse(k).is_none() {
+                return Err(SimError::config(
+                    format!("scenes.kinds[{i}]"),
+                    format!("expected apartment, office, hotel or room, got `{k}`"),
+                ));
+            }
+        }
         for (k, v) in [
             ("scenes.train", self.train),
             ("scenes.val", self.val),
@@ -63,6 +75,16 @@ impl SceneSetConfig {
             }
         }
         Ok(())
+    }
+
+    /// The layout kind of the scene with global index `i`.
+    fn kind(&self, i: usize) -> LayoutKind {
+        if self.kinds.is_empty() {
+            return KIND_CYCLE[i % KIND_CYCLE.len()];
+        }
+        // Checked in `check`; an unknown name falls back to the default cycle.
+        LayoutKind::parse(&self.kinds[i % self.kinds.len()])
+            .unwrap_or(KIND_CYCLE[i % KIND_CYCLE.len()])
     }
 
     /// (global scene index, scene id) of every scene of `split`; indices are disjoint across splits.
@@ -85,7 +107,7 @@ impl SceneSetConfig {
                     format!(
                         "{}-{split}-{i:02}-{}",
                         self.name,
-                        KIND_CYCLE[i % KIND_CYCLE.len()].name()
+                        self.kind(i).name()
                     ),
                 )
             })
@@ -110,7 +132,7 @@ impl SceneSetConfig {
         } else {
             "test"
         };
-        let kind = KIND_CYCLE[i % KIND_CYCLE.len()];
+        let kind = self.kind(i);
         let id = format!("{}-{split}-{i:02}-{}", self.name, kind.name());
         generate(
             kind,

@@ -1,0 +1,20 @@
+# Sanity check that PPO learns, with its own Stop: one source, small scenes (single rooms and
+# hotel floors), binaural audio only (the probe of issue #8's setting), a 60-minute budget on a
+# 2-core VM. `savn train --config configs/sanity.yaml`, then `savn eval --checkpoint runs/sanity`.
+run_dir: runs/sanity
+env:
+  scenes: {name: procedural, seed: 0, train: 9, val: 4, test: 5, kinds: [room, hotel]}
+  episode: {num_sources: 1, min_spacing: 1.5, source_height: 1.5}
+  sensors: [audio]
+  max_steps: 500
+  seed: 0
+sounds: {bank: synth, split: heard}
+model: {agent: avnav-label, visual: []}
+train:
+  frames: 720000
+  num_envs: 16
+  eval_every: 25
+  eval_episodes: 100
+  checkpoint_every: 5
+  max_minutes: 58
+eval: {episodes: 500, split: val}

@@ -1,0 +1,296 @@
+"""`savn train`, `savn eval`, `savn pretrain-extractor`, `savn bench train`."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from savn.commands import add_config_args, config_from_args
+
+SETTINGS = {
+    # The report's four settings: (sources, sound split).
+    "2-heard": (2, "heard"),
+    "2-unheard": (2, "unheard"),
+    "3-heard": (3, "heard"),
+    "3-unheard": (3, "unheard"),
+}
+
+
+def setting_overrides(setting: str | None) -> list[str]:
+    if setting is None:
+        return []
+    from savn import ConfigError
+
+    if setting not in SETTINGS:
+        raise ConfigError(
+            f"--setting {setting!r}: expected one of {', '.join(SETTINGS)} (sources-sounds)"
+        )
+    n, split = SETTINGS[setting]
+    return [f"env.episode.num_sources={n}", f"sounds.split={split}"]
+
+
+def _add_setting(p) -> None:
+    p.add_argument(
+        "--setting",
+        choices=list(SETTINGS),
+        default=None,
+        help="one of the report's settings: sets env.episode.num_sources and sounds.split",
+    )
+
+
+def register(groups) -> None:
+    from savn.models import AGENTS
+
+    top = groups["top"]
+    p = top.add_parser(
+        "train",
+        help="train an agent with PPO (one run directory)",
+        description="Train a learned agent with the recurrent PPO. The frame budget is "
+        "train.frames; outputs (resolved config, JSONL + TensorBoard logs, checkpoints) go to "
+        "--run-dir (default: run_dir of the config).",
+    )
+    add_config_args(p)
+    _add_setting(p)
+    p.add_argument("--agent", choices=AGENTS, default=None, help="agent (default: model.agent)")
+    p.add_argument("--run-dir", default=None, help="run directory (default: config run_dir)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
+    p.add_argument("--device", default=None, help="auto | cpu | cuda[:N] (default train.device)")
+    p.add_argument("--frames", type=int, default=None, help="frame budget (train.frames)")
+    p.add_argument("--seed", type=int, default=None, help="training seed (train.seed)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+
+    p = top.add_parser(
+        "eval",
+        help="evaluate an agent: SR, SPL, SNA on a split",
+        description="Evaluate a checkpoint (or a run directory: its best checkpoint and its "
+        "config) or a baseline on a split; every episode of the evaluation set is played "
+        "exactly once. Writes per-episode JSONL and a summary JSON.",
+    )
+    add_config_args(p)
+    _add_setting(p)
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--checkpoint", default=None, help="policy checkpoint or run directory")
+    g.add_argument("--agent", choices=AGENTS, default=None, help="a baseline by name")
+    p.add_argument("--split", choices=["train", "val", "test"], default=None)
+    p.add_argument("--episodes", type=int, default=None, help="episodes (eval.episodes)")
+    p.add_argument("--sources", type=int, default=None, help="sources per episode")
+    p.add_argument("--sounds", choices=["heard", "unheard"], default=None, help="sound split")
+    p.add_argument("--seed", type=int, default=None, help="evaluation seed (eval.seed)")
+    p.add_argument("--greedy", action="store_true", help="argmax actions (default: sampled)")
+    p.add_argument("--envs", type=int, default=None, help="parallel envs (eval.num_envs)")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--json", default=None, help="summary JSON path")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_eval)
+
+    p = top.add_parser(
+        "pretrain-extractor",
+        help="pre-train the U-Net target extractor",
+        description="Build a mixture / clean-target spectrogram dataset from random receiver "
+        "poses and 2-3 sources (1.5 m rule) on the train scenes (val from val scenes) with the "
+        "Rust core, train the class-conditional U-Net with MSE, report it against the "
+        "'estimate = mixture' and best-constant-mask baselines, and save the checkpoint.",
+    )
+    add_config_args(p)
+    _add_setting(p)
+    p.add_argument("--out", "-o", default=None, help="output folder (default RUN_DIR/extractor)")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_pretrain)
+
+    p = groups["bench"].add_parser(
+        "train",
+        help="end-to-end training frames/s, env vs learner time",
+        description="Run a few PPO updates and report frames/s end to end with the time split "
+        "between env steps, action selection and the PPO update.",
+    )
+    add_config_args(p)
+    p.add_argument("--agent", choices=AGENTS, default="avnav-label")
+    p.add_argument("--updates", type=int, default=3, help="measured updates (after 1 warm-up)")
+    p.add_argument("--envs", type=int, default=16)
+    p.add_argument("--device", default="auto")
+    p.add_argument("--out", "-o", default="runs/bench/train.json")
+    p.set_defaults(func=cmd_bench_train)
+
+
+def cmd_train(args) -> int:
+    from savn.train import Trainer
+
+    extra = setting_overrides(args.setting)
+    if args.agent:
+        extra.append(f"model.agent={args.agent}")
+    if args.device:
+        extra.append(f"train.device={args.device}")
+    if args.frames is not None:
+        extra.append(f"train.frames={args.frames}")
+    if args.seed is not None:
+        extra.append(f"train.seed={args.seed}")
+    if args.resume:
+        if not args.run_dir:
+            from savn import ConfigError
+
+            raise ConfigError("--resume needs --run-dir (the run to continue)")
+        from savn.config import load_config
+
+        cfg = load_config(None)
+        t = Trainer(
+            cfg, args.run_dir, resume=True, progress=not args.no_progress, frames=args.frames
+        )
+    else:
+        cfg = config_from_args(args, extra)
+        run_dir = args.run_dir or cfg.run_dir
+        t = Trainer(cfg, run_dir, progress=not args.no_progress)
+    t0 = time.perf_counter()
+    last = t.run()
+    dt = time.perf_counter() - t0
+    print(
+        f"trained {t.cfg.model.agent}: {t.frames} frames, {t.update} updates in {dt:.0f} s; "
+        f"run directory {t.run_dir}"
+    )
+    if last:
+        print(
+            f"  last update: SR {last.get('train/success', 0):.3f}"
+            f"  SPL {last.get('train/spl', 0):.3f}"
+            f"  stop share {last['train/stop_frac']:.3f}  {last['fps']:.0f} frames/s"
+        )
+    if t.best_spl >= 0:
+        print(f"  best val SPL {t.best_spl:.3f} -> {t.run_dir / 'ckpt' / 'best.pt'}")
+    return 0
+
+
+def eval_config(args):
+    """The config and the agent of `savn eval`."""
+    from savn.config import load_config
+    from savn.models import BASELINES
+    from savn.train import agent_from_checkpoint, resolve_device
+
+    extra = setting_overrides(args.setting)
+    if args.sources is not None:
+        extra.append(f"env.episode.num_sources={args.sources}")
+    if args.sounds is not None:
+        extra.append(f"sounds.split={args.sounds}")
+    device = resolve_device(args.device)
+    if args.checkpoint:
+        agent, run_cfg = agent_from_checkpoint(args.checkpoint, device)
+        base = args.config if args.config else run_cfg
+        cfg = load_config(base, [*extra, *args.overrides])
+        if not args.config:
+            # The run's sensors and model are what the agent needs.
+            cfg.env["sensors"] = run_cfg.env.get("sensors", cfg.env.get("sensors"))
+    else:
+        cfg = config_from_args(args, extra)
+        agent = BASELINES[args.agent](cfg.eval.seed if args.seed is None else args.seed)
+    return cfg, agent, device
+
+
+def cmd_eval(args) -> int:
+    from savn.evaluate import eval_env, evaluate, write_json
+
+    cfg, agent, device = eval_config(args)
+    split = args.split or cfg.eval.split
+    episodes = args.episodes if args.episodes is not None else cfg.eval.episodes
+    seed = args.seed if args.seed is not None else cfg.eval.seed
+    if episodes < 1:
+        from savn import ConfigError
+
+        raise ConfigError(f"--episodes: expected a positive number, got {episodes}")
+    name = agent.name
+    out_json = Path(args.json) if args.json else Path(cfg.run_dir) / "eval" / f"{name}-{split}.json"
+    env = eval_env(
+        cfg, split, episodes, seed, args.envs or cfg.eval.num_envs, Path(cfg.run_dir) / "episodes"
+    )
+    t0 = time.perf_counter()
+    s = evaluate(
+        agent,
+        env,
+        episodes,
+        device=device,
+        seed=seed,
+        greedy=args.greedy,
+        progress=not args.no_progress,
+        jsonl=out_json.with_suffix(".jsonl"),
+    )
+    from savn.config import env_value
+
+    s.update(
+        agent=name,
+        privileged=bool(agent.privileged),
+        checkpoint=args.checkpoint,
+        split=split,
+        seed=seed,
+        greedy=bool(args.greedy),
+        num_sources=env_value(cfg, "episode.num_sources"),
+        sounds={"bank": cfg.sounds.bank, "split": cfg.sounds.split},
+        seconds=time.perf_counter() - t0,
+    )
+    write_json(out_json, s)
+    tag = " [privileged]" if agent.privileged else ""
+    print(
+        f"{name}{tag} on {s['episodes']} {split} episodes ({s['num_sources']} sources, "
+        f"{cfg.sounds.bank}/{cfg.sounds.split}, {'greedy' if args.greedy else 'sampled'}): "
+        f"SR {s['success']:.3f} ± {s['success_se']:.3f}  SPL {s['spl']:.3f} ± {s['spl_se']:.3f}"
+        f"  SNA {s['sna']:.3f} ± {s['sna_se']:.3f}  -> {out_json}"
+    )
+    return 0
+
+
+def cmd_pretrain(args) -> int:
+    from savn.pretrain import pretrain_extractor
+    from savn.train import resolve_device
+
+    cfg = config_from_args(args, setting_overrides(args.setting))
+    out = Path(args.out) if args.out else Path(cfg.run_dir) / "extractor"
+    res = pretrain_extractor(cfg, out, resolve_device(args.device), progress=not args.no_progress)
+    print(json.dumps(res["summary"], indent=2))
+    return 0
+
+
+def cmd_bench_train(args) -> int:
+    import os
+    import platform
+    import tempfile
+
+    from savn.train import Trainer
+
+    cfg = config_from_args(
+        args,
+        [
+            f"model.agent={args.agent}",
+            f"train.num_envs={args.envs}",
+            f"train.device={args.device}",
+            "train.eval_every=0",
+            "train.checkpoint_every=0",
+        ],
+    )
+    with tempfile.TemporaryDirectory() as d:
+        t = Trainer(cfg, Path(d) / "run", progress=False)
+        t.train_update()  # warm-up: first traces, allocations
+        recs = [t.train_update() for _ in range(args.updates)]
+    tot = sum(r["time/total_s"] for r in recs)
+    frames = t.frames_per_update * len(recs)
+    res = {
+        "agent": args.agent,
+        "envs": t.num_envs,
+        "sensors": t.cfg.env["sensors"],
+        "device": str(t.device),
+        "torch_threads": t.threads,
+        "updates": len(recs),
+        "frames_per_s": frames / tot,
+        "env_s": sum(r["time/env_s"] for r in recs),
+        "act_s": sum(r["time/act_s"] for r in recs),
+        "update_s": sum(r["time/update_s"] for r in recs),
+        "total_s": tot,
+        "machine": f"{platform.machine()} {os.cpu_count()} cpus",
+        "load_avg": os.getloadavg(),
+    }
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2) + "\n")
+    print(
+        f"{args.agent}, {t.num_envs} envs, {res['device']}: {res['frames_per_s']:.0f} frames/s end "
+        f"to end; env {res['env_s']:.1f} s, act {res['act_s']:.1f} s, PPO update "
+        f"{res['update_s']:.1f} s of {tot:.1f} s (load avg {res['load_avg'][0]:.2f})"
+    )
+    return 0

@@ -1,0 +1,190 @@
+"""Evaluation: every agent (learned or baseline) through one path, each episode of the
+evaluation set played exactly once, SR / SPL / SNA with standard errors.
+
+The evaluation set is a dataset sampled deterministically from (config, split, number of
+episodes, seed) by the Rust core and written under the run directory; the env plays it in
+sequential order (env i plays episodes i, i + N, i + 2N, ...), and each env counts only the
+episodes that belong to it, so nothing is played twice whatever N is.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from savn.config import Config, env_value, load_config
+
+
+def obs_to_torch(obs: dict, info: dict, keys, device: torch.device) -> dict:
+    """The entries `keys` of an env step (observations, or `classes_present` from the info)
+    as tensors on `device`: zero-copy on the CPU; pinned, non-blocking copies on CUDA."""
+    out = {}
+    for k in keys:
+        src = info[k] if k in ("classes_present", "on_target", "is_first") else obs[k]
+        t = torch.from_numpy(np.ascontiguousarray(src))
+        if device.type == "cuda":
+            t = t.pin_memory().to(device, non_blocking=True)
+        out[k] = t
+    return out
+
+
+class AgentRunner:
+    """Steps an agent over a batch of envs: keeps the recurrent state, resets it at episode
+    starts (`info["is_first"]`), samples (or takes the argmax of) the policy's actions."""
+
+    def __init__(self, agent, num_envs: int, device, seed: int = 0):
+        self.agent = agent
+        self.num_envs = num_envs
+        self.device = torch.device(device)
+        self.generator = torch.Generator(device="cpu").manual_seed(int(seed))
+        self.hidden = agent.initial_state(num_envs, self.device) if agent.learned else None
+        self.last = None  # PolicyOutput of the last step (learned agents)
+
+    @torch.inference_mode()
+    def act(self, obs: dict, info: dict, greedy: bool = False) -> np.ndarray:
+        if not self.agent.learned:
+            return self.agent.act_numpy(info)
+        x = obs_to_torch(obs, info, self.agent.obs_keys(), self.device)
+        first = torch.from_numpy(np.asarray(info["is_first"], dtype=bool)).to(self.device)
+        out = self.agent(x, self.hidden, first.view(1, -1))
+        self.hidden = out.hidden
+        self.last = out
+        probs = torch.softmax(out.logits.float(), dim=-1).cpu()
+        if greedy:
+            return probs.argmax(dim=-1).numpy().astype(np.int64)
+        return torch.multinomial(probs, 1, generator=self.generator).squeeze(-1).numpy()
+
+
+def eval_dataset(cfg: Config, split: str, episodes: int, seed: int, out_dir) -> Path:
+    """The evaluation dataset of (config, split, episodes, seed), generated once."""
+    from savn import _sim
+    from savn.envs import sound_inputs
+
+    sources = env_value(cfg, "episode.num_sources")
+    name = (
+        f"{split}-{episodes}x{sources}-seed{seed}-scenes{env_value(cfg, 'scenes.seed')}"
+        f"-{cfg.sounds.bank}-{cfg.sounds.split}.json.gz"
+    )
+    path = Path(out_dir) / name
+    if path.is_file():
+        return path
+    bank, class_ids, keep = sound_inputs(cfg, split)
+    _sim.generate_dataset(
+        cfg.env_json(),
+        split,
+        int(episodes),
+        int(seed),
+        class_ids,
+        keep,
+        len(bank.classes),
+        bank.name,
+        cfg.sounds.split,
+        str(path),
+    )
+    return path
+
+
+def eval_env(cfg: Config, split: str, episodes: int, seed: int, num_envs: int, data_dir):
+    """A vector env over the evaluation set, in sequential order."""
+    from savn.envs import make_vector_env
+
+    path = eval_dataset(cfg, split, episodes, seed, data_dir)
+    d = cfg.to_dict()
+    d["env"] = {**d["env"], "split": split, "episode_order": "sequential"}
+    return make_vector_env(load_config(d), num_envs=min(num_envs, episodes), episodes=str(path))
+
+
+def _summary(rows: list[dict]) -> dict:
+    s: dict = {"episodes": len(rows)}
+    for k in ("success", "spl", "sna", "path_length", "num_actions", "collisions"):
+        v = np.array([r[k] for r in rows], dtype=np.float64)
+        s[k] = float(v.mean()) if len(v) else 0.0
+        s[f"{k}_se"] = float(v.std(ddof=1) / math.sqrt(len(v))) if len(v) > 1 else 0.0
+    return s
+
+
+def evaluate(
+    agent,
+    env,
+    episodes: int,
+    *,
+    device="cpu",
+    seed: int = 0,
+    greedy: bool = False,
+    progress: bool = True,
+    jsonl=None,
+    on_step=None,
+) -> dict:
+    """Plays each of the first `episodes` episodes of `env`'s sequential dataset once.
+    Returns the summary (means and standard errors); writes one JSON line per episode to
+    `jsonl` (a path) when given. `on_step(obs, info, actions, runner)` is called each step."""
+    from tqdm import tqdm
+
+    n = env.num_envs
+    quota = [len(range(i, episodes, n)) for i in range(n)]
+    done_count = [0] * n
+    runner = AgentRunner(agent, n, device, seed)
+    if agent.learned:
+        agent.eval()
+    obs, info = env.reset(seed=seed)
+    starts: list[dict | None] = [None] * n
+    rows: list[dict] = []
+    bar = tqdm(total=episodes, desc="eval", unit="ep", disable=not progress, leave=False)
+    while len(rows) < episodes:
+        for i in np.flatnonzero(info["is_first"]):
+            if done_count[i] < quota[i]:
+                ep = env.episode(int(i))
+                starts[i] = {
+                    "episode_id": ep["episode_id"],
+                    "scene_id": ep["scene_id"],
+                    "geodesic_distance": ep["geodesic_distance"],
+                    "optimal_actions": ep["optimal_actions"],
+                    "num_sources": len(ep["sources"]),
+                    "target_class": int(info["target_class"][i]),
+                }
+            else:
+                starts[i] = None
+        actions = runner.act(obs, info, greedy)
+        if on_step is not None:
+            on_step(obs, info, actions, runner)
+        obs, _, term, trunc, info = env.step(actions)
+        for i in np.flatnonzero(term | trunc):
+            if starts[i] is None:
+                continue
+            row = dict(starts[i])
+            for k in ("success", "spl", "sna", "path_length"):
+                row[k] = float(info[k][i])
+            row["num_actions"] = int(info["num_actions"][i])
+            row["collisions"] = int(info["collisions"][i])
+            row["stopped"] = bool(term[i])
+            rows.append(row)
+            done_count[i] += 1
+            starts[i] = None
+            bar.update(1)
+    bar.close()
+    rows.sort(key=lambda r: r["episode_id"])
+    if jsonl is not None:
+        _write_lines(Path(jsonl), rows)
+    return _summary(rows)
+
+
+def _write_lines(path: Path, rows: list[dict]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "w") as f:
+        for r in rows:
+            f.write(json.dumps(r) + "\n")
+    os.replace(tmp, path)
+
+
+def write_json(path, obj) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(obj, indent=2) + "\n")
+    os.replace(tmp, path)

@@ -1,0 +1,99 @@
+"""The one PPO of savn (clipped surrogate, clipped value loss, entropy bonus, GAE advantages
+normalised over the rollout, Adam with linear LR and clip decay, gradient clipping), for every
+learned agent. Agents add their own loss terms through `policy.aux_losses`; the stop loss
+(`ppo.stop_coef`) is the one training-time use of the privileged `on_target` flag."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.distributions import Categorical
+
+from savn.models.policy import stop_bce
+
+
+def masked_mean(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    return (x * w).sum() / w.sum().clamp(min=1.0)
+
+
+class PPO:
+    def __init__(self, policy: nn.Module, cfg, total_updates: int):
+        self.policy = policy
+        self.cfg = cfg
+        self.total_updates = max(1, int(total_updates))
+        params = [p for p in policy.parameters() if p.requires_grad]
+        self.optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps)
+
+    def schedule(self, update: int) -> tuple[float, float]:
+        """(lr, clip) for update number `update` (0-based): linear decay to 0 when enabled."""
+        frac = 1.0 - update / self.total_updates
+        lr = self.cfg.lr * frac if self.cfg.lr_decay else self.cfg.lr
+        clip = self.cfg.clip * frac if self.cfg.clip_decay else self.cfg.clip
+        return lr, clip
+
+    def losses(self, mb: dict, clip: float) -> tuple[torch.Tensor, dict]:
+        """The total loss of one minibatch and its terms (detached floats)."""
+        cfg = self.cfg
+        out = self.policy(mb["obs"], mb["h0"], mb["first"])
+        w = mb["valid"].float()
+        dist = Categorical(logits=out.logits.float())
+        logp = dist.log_prob(mb["actions"])
+        ratio = torch.exp(logp - mb["logprobs"])
+        adv = mb["advantages"]
+        pg = -torch.min(ratio * adv, ratio.clamp(1.0 - clip, 1.0 + clip) * adv)
+        pg_loss = masked_mean(pg, w)
+        v = out.value.float()
+        v_err = (v - mb["returns"]).pow(2)
+        if cfg.clip_value:
+            v_clip = mb["values"] + (v - mb["values"]).clamp(-clip, clip)
+            v_err = torch.max(v_err, (v_clip - mb["returns"]).pow(2))
+        value_loss = 0.5 * masked_mean(v_err, w)
+        entropy = masked_mean(dist.entropy(), w)
+        loss = pg_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
+        terms = {"pg_loss": pg_loss, "value_loss": value_loss, "entropy": entropy}
+        if cfg.stop_coef > 0:
+            stop_loss = masked_mean(stop_bce(out.logits, mb["on_target"]), w)
+            loss = loss + cfg.stop_coef * stop_loss
+            terms["stop_loss"] = stop_loss
+        for name, term in self.policy.aux_losses(out, mb["obs"], mb["valid"]).items():
+            loss = loss + term
+            terms[name] = term
+        with torch.no_grad():
+            log_ratio = logp - mb["logprobs"]
+            terms["approx_kl"] = masked_mean((ratio - 1.0) - log_ratio, w)
+            terms["clip_frac"] = masked_mean(((ratio - 1.0).abs() > clip).float(), w)
+        return loss, {k: float(t.detach()) for k, t in terms.items()}
+
+    def update(self, storage, update: int, generator: torch.Generator) -> dict:
+        cfg = self.cfg
+        lr, clip = self.schedule(update)
+        for g in self.optimizer.param_groups:
+            g["lr"] = lr
+        if cfg.norm_adv:
+            valid = storage.valid
+            a = storage.advantages[valid]
+            if a.numel() > 1:
+                storage.advantages[valid] = (a - a.mean()) / (a.std() + 1e-5)
+        self.policy.train()
+        sums: dict[str, float] = {}
+        count = 0
+        grad_norm = 0.0
+        for _ in range(cfg.epochs):
+            for mb in storage.minibatches(cfg.num_minibatches, generator):
+                loss, terms = self.losses(mb, clip)
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                grad_norm += float(
+                    nn.utils.clip_grad_norm_(
+                        [p for p in self.policy.parameters() if p.requires_grad],
+                        cfg.max_grad_norm,
+                    )
+                )
+                self.optimizer.step()
+                for k, v in terms.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
+                count += 1
+        stats = {k: v / max(count, 1) for k, v in sums.items()}
+        stats.update(lr=lr, clip=clip, grad_norm=grad_norm / max(count, 1))
+        return stats

@@ -1,0 +1,82 @@
+"""Rollout storage of the recurrent PPO: [T, N] steps of N envs, the GRU state at the
+rollout's start, and GAE.
+
+Next-step autoreset: when step t-1 ended an episode, obs_t is that episode's last observation,
+the env ignores a_t and returns the next episode's first observation with reward 0. That
+transition is not experience: `valid[t]` is False there, it carries no advantage and takes no
+part in any loss, and the GAE chain is cut at the episode's end. Its value V(obs_t) is kept: it
+bootstraps a *truncated* episode (time limit), whose last reward is followed by a state with a
+future; a *terminated* one (Stop) bootstraps nothing.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+class RolloutStorage:
+    def __init__(self, steps: int, num_envs: int, obs_specs: dict, hidden_size: int, device):
+        t, n = steps, num_envs
+        self.steps, self.num_envs, self.device = t, n, device
+        self.obs = {
+            k: torch.zeros((t, n, *shape), dtype=dtype, device=device)
+            for k, (shape, dtype) in obs_specs.items()
+        }
+        z = dict(device=device)
+        self.first = torch.zeros(t, n, dtype=torch.bool, **z)
+        self.valid = torch.zeros(t, n, dtype=torch.bool, **z)
+        self.on_target = torch.zeros(t, n, dtype=torch.bool, **z)
+        self.actions = torch.zeros(t, n, dtype=torch.long, **z)
+        self.logprobs = torch.zeros(t, n, **z)
+        self.values = torch.zeros(t, n, **z)
+        self.rewards = torch.zeros(t, n, **z)
+        self.terminated = torch.zeros(t, n, dtype=torch.bool, **z)
+        self.truncated = torch.zeros(t, n, dtype=torch.bool, **z)
+        self.advantages = torch.zeros(t, n, **z)
+        self.returns = torch.zeros(t, n, **z)
+        self.h0 = torch.zeros(n, hidden_size, **z)
+
+    def insert_obs(self, t: int, obs: dict, first, valid, on_target) -> None:
+        for k, buf in self.obs.items():
+            buf[t].copy_(obs[k])
+        self.first[t] = first
+        self.valid[t] = valid
+        self.on_target[t] = on_target
+
+    def insert_step(self, t: int, action, logprob, value, reward, terminated, truncated) -> None:
+        self.actions[t] = action
+        self.logprobs[t] = logprob
+        self.values[t] = value
+        self.rewards[t] = reward
+        self.terminated[t] = terminated
+        self.truncated[t] = truncated
+
+    def compute_returns(self, last_value: torch.Tensor, gamma: float, lam: float) -> None:
+        """GAE(gamma, lambda). `last_value`: V of the observation after the last step."""
+        gae = torch.zeros(self.num_envs, device=self.device)
+        for t in reversed(range(self.steps)):
+            next_v = last_value if t == self.steps - 1 else self.values[t + 1]
+            not_term = (~self.terminated[t]).float()
+            cont = (~(self.terminated[t] | self.truncated[t])).float()
+            delta = self.rewards[t] + gamma * next_v * not_term - self.values[t]
+            gae = delta + gamma * lam * cont * gae
+            self.advantages[t] = gae
+        self.advantages *= self.valid.float()
+        self.returns = self.advantages + self.values
+
+    def minibatches(self, num_minibatches: int, generator: torch.Generator):
+        """Yields recurrent minibatches: whole [T]-step sequences of a subset of the envs."""
+        perm = torch.randperm(self.num_envs, generator=generator).to(self.device)
+        for idx in torch.tensor_split(perm, min(num_minibatches, self.num_envs)):
+            yield {
+                "obs": {k: v[:, idx].flatten(0, 1) for k, v in self.obs.items()},
+                "first": self.first[:, idx],
+                "h0": self.h0[idx],
+                "valid": self.valid[:, idx].flatten(),
+                "on_target": self.on_target[:, idx].flatten(),
+                "actions": self.actions[:, idx].flatten(),
+                "logprobs": self.logprobs[:, idx].flatten(),
+                "values": self.values[:, idx].flatten(),
+                "advantages": self.advantages[:, idx].flatten(),
+                "returns": self.returns[:, idx].flatten(),
+            }
