@@ -134,7 +134,7 @@ class ExtractorConfig:
     lr: float = 1e-3
     base_channels: int = 32
     # The ratio mask lies in [0, mask_max] (a sigmoid scaled by mask_max).
-    mask_max: float = 2.0
+    mask_max: float = 4.0
     seed: int = 0
 
 

@@ -119,7 +119,7 @@ def agent_from_checkpoint(path, device="cpu"):
         else:
             raise FileNotFoundError(f"run directory {path}: no ckpt/best.pt or ckpt/latest.pt")
     ck = load_checkpoint(p)
-    if ck.get("kind") != "savn-policy":
+    if ck.get("kind") not in ("savn-policy", "savn-train-state"):
         raise CheckpointError(f"checkpoint {p}: not a policy checkpoint (kind {ck.get('kind')!r})")
     cfg = load_config(ck["config"])
     extractor = None

@@ -33,7 +33,9 @@ class _CNN(nn.Module):
         for k, s in zip(kernels, strides, strict=True):
             h, w = _conv_out(h, k, s), _conv_out(w, k, s)
         if h < 1 or w < 1:
-            raise ValueError(f"input {hw} too small for kernels {kernels} / strides {strides}")
+            raise ValueError(
+                f"{type(self).__name__}: input {hw} too small for kernels {kernels} / strides {strides}"
+            )
         self.flat = 64 * h * w
         self.net = nn.Sequential(
             nn.Conv2d(in_ch, 32, kernels[0], strides[0]),

@@ -18,7 +18,7 @@ from torch.nn import functional as F
 
 
 class UNetExtractor(nn.Module):
-    def __init__(self, num_classes: int, base: int = 32, depth: int = 3, mask_max: float = 2.0):
+    def __init__(self, num_classes: int, base: int = 32, depth: int = 3, mask_max: float = 4.0):
         super().__init__()
         self.num_classes = num_classes
         self.base = base

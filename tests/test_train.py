@@ -1,0 +1,346 @@
+"""Agents and training (#8): every agent trains, checkpoints reload to the same actions, a
+resumed run continues bit for bit, the disentangler's regulariser and the autoreset masking do
+what they claim, evaluation plays each episode once, bad input is named."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from savn import ConfigError
+from savn.config import load_config
+from savn.models import LEARNED, build_agent
+from savn.models.policy import absent_mask, block_penalty, stop_bce, target_block
+from savn.models.unet import UNetExtractor, load_extractor, save_extractor
+from savn.rl.checkpoint import CheckpointError, load_checkpoint, save_atomic
+from savn.rl.ppo import PPO
+from savn.rl.storage import RolloutStorage
+
+# Small, fast settings: two single-room train scenes, cheap acoustics, 2 envs x 8 steps.
+TINY = {
+    "env": {
+        "scenes": {"train": 2, "val": 1, "test": 1, "kinds": ["room"]},
+        "episode": {"num_sources": 2},
+        "sensors": ["audio"],
+        "audio": {"rays": 100, "ism_order": 1},
+        "vision": {"width": 48, "height": 48},
+        "num_threads": 1,
+    },
+    "model": {"visual": []},
+    "ppo": {"rollout_steps": 8, "epochs": 2, "num_minibatches": 2},
+    "train": {
+        "frames": 48,
+        "num_envs": 2,
+        "eval_every": 0,
+        "checkpoint_every": 1,
+        "torch_threads": 1,
+        "device": "cpu",
+    },
+}
+
+
+def tiny(**sections) -> dict:
+    d = json.loads(json.dumps(TINY))
+    for sec, vals in sections.items():
+        d.setdefault(sec, {}).update(vals)
+    return d
+
+
+@pytest.fixture(scope="module")
+def extractor_ckpt(tmp_path_factory):
+    p = tmp_path_factory.mktemp("ext") / "extractor.pt"
+    torch.manual_seed(0)
+    save_extractor(p, UNetExtractor(10, base=8), {"val_mse": 0.0})
+    return p
+
+
+def trainer(tmp_path, name="run", **sections):
+    from savn.train import Trainer
+
+    return Trainer(load_config(tiny(**sections)), tmp_path / name, progress=False)
+
+
+@pytest.mark.parametrize("agent", sorted(LEARNED))
+def test_each_agent_trains_two_updates_with_finite_losses(tmp_path, agent, extractor_ckpt):
+    model = {"agent": agent, "extractor_checkpoint": str(extractor_ckpt)}
+    if agent == "avnav-label":
+        model["visual"] = ["rgb"]
+        t = trainer(tmp_path, model=model, env={**TINY["env"], "sensors": ["rgb", "audio"]})
+    else:
+        t = trainer(tmp_path, model=model)
+    before = {k: v.clone() for k, v in t.agent.state_dict().items()}
+    recs = [t.train_update() for _ in range(2)]
+    for r in recs:
+        losses = {k: v for k, v in r.items() if k.startswith("loss/")}
+        assert losses and all(np.isfinite(v) for v in losses.values()), losses
+    after = t.agent.state_dict()
+    changed = [k for k in before if not torch.equal(before[k], after[k])]
+    assert any(k.startswith("actor") for k in changed)
+    if agent == "extractor":  # frozen U-Net
+        assert not any(k.startswith("extractor.") for k in changed)
+    if agent.startswith("disentangler"):
+        assert all("loss/disentangle" in r for r in recs)
+
+
+def _actions(agent, obs, info, steps=1):
+    from savn.evaluate import AgentRunner
+
+    r = AgentRunner(agent, len(info["is_first"]), "cpu", seed=3)
+    return [r.act(obs, info) for _ in range(steps)]
+
+
+def test_checkpoint_reloads_to_identical_actions(tmp_path):
+    from savn.train import agent_from_checkpoint
+
+    t = trainer(tmp_path, model={"agent": "disentangler"})
+    t.train_update()
+    t.save()
+    agent, cfg = agent_from_checkpoint(tmp_path / "run" / "ckpt" / "latest.pt")
+    assert cfg.model.agent == "disentangler"
+    obs, info = t.env.reset(seed=5)
+    a1 = _actions(t.agent, obs, info, 3)
+    a2 = _actions(agent, obs, info, 3)
+    assert all(np.array_equal(x, y) for x, y in zip(a1, a2, strict=True))
+    t.agent.eval()
+    with torch.no_grad():
+        from savn.evaluate import obs_to_torch
+
+        x = obs_to_torch(obs, info, t.agent.obs_keys(), torch.device("cpu"))
+        first = torch.ones(1, 2, dtype=torch.bool)
+        h = t.agent.initial_state(2, "cpu")
+        assert torch.equal(t.agent(x, h, first).logits, agent(x, h, first).logits)
+
+
+def test_resume_after_update_two_matches_an_uninterrupted_run(tmp_path):
+    from savn.train import Trainer
+
+    full = trainer(tmp_path, "full")
+    ref = [full.train_update() for _ in range(3)]
+    part = trainer(tmp_path, "part")
+    part.train_update()
+    part.train_update()
+    part.save()
+    del part
+    resumed = Trainer(load_config(None), tmp_path / "part", resume=True, progress=False)
+    assert resumed.update == 2
+    r3 = resumed.train_update()
+    for k, v in ref[2].items():
+        if k.startswith(("loss/", "train/")):
+            assert r3[k] == v, (k, r3[k], v)
+
+
+def test_new_run_refuses_a_used_run_directory(tmp_path):
+    t = trainer(tmp_path)
+    t.train_update()
+    t.save()
+    before = (tmp_path / "run" / "config.yaml").read_text()
+    with pytest.raises(ConfigError, match="holds a run already"):
+        trainer(tmp_path)
+    assert (tmp_path / "run" / "config.yaml").read_text() == before
+
+
+def test_corrupt_checkpoint_is_named_and_the_previous_one_used(tmp_path):
+    from savn.train import Trainer
+
+    t = trainer(tmp_path)
+    t.train_update()
+    t.save()
+    t.train_update()
+    t.save()  # latest = update 2, previous = update 1
+    latest = tmp_path / "run" / "ckpt" / "latest.pt"
+    raw = latest.read_bytes()
+    latest.write_bytes(raw[: len(raw) // 2])  # truncated
+    with pytest.raises(CheckpointError, match="latest.pt.*truncated or corrupt"):
+        load_checkpoint(latest)
+    r = Trainer(load_config(None), tmp_path / "run", resume=True, progress=False)
+    assert r.update == 1
+    (tmp_path / "run" / "ckpt" / "previous.pt").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="no good checkpoint"):
+        Trainer(load_config(None), tmp_path / "run", resume=True, progress=False)
+
+
+def test_disentangler_regulariser_zero_on_present_blocks_positive_on_absent():
+    block, classes = 4, 10
+    present = torch.zeros(3, classes)
+    present[0, [1, 7]] = 1
+    present[1, [0, 2, 9]] = 1
+    present[2, :] = 1
+    b = absent_mask(present, block)
+    assert b.shape == (3, classes * block)
+    h = torch.zeros(3, classes * block)
+    for i in range(3):  # features only on present blocks -> no penalty
+        h[i] = present[i].repeat_interleave(block) * torch.randn(classes * block)
+    assert torch.all(block_penalty(h, present, block) == 0)
+    h2 = h.clone()
+    h2[0, 3 * block] = 0.5  # class 3 is absent from sample 0
+    pen = block_penalty(h2, present, block)
+    assert pen[0] == pytest.approx(0.25) and pen[1] == 0 and pen[2] == 0
+    # only the target block reaches the heads
+    feats = torch.arange(2 * classes * block, dtype=torch.float32).view(2, -1)
+    tb = target_block(feats, torch.tensor([7, 0]), block)
+    assert torch.equal(tb[0], feats[0, 28:32]) and torch.equal(tb[1], feats[1, 0:4])
+
+
+def test_disentangler_loss_term_through_the_agent(tmp_path):
+    cfg = load_config(tiny(model={"agent": "disentangler", "alpha": 0.5}))
+    shapes = {"audio": (2, 65, 26)}
+    agent = build_agent("disentangler", cfg.model, shapes, 10)
+    assert agent.hidden_size == 640 and agent.actor.in_features == 64
+    obs = {
+        "audio": torch.rand(6, 2, 65, 26),
+        "target_class": torch.tensor([1, 2, 1, 2, 1, 2]),
+        "classes_present": torch.zeros(6, 10),
+    }
+    obs["classes_present"][:, [1, 2]] = 1
+    out = agent(obs, agent.initial_state(2, "cpu"), torch.zeros(3, 2, dtype=torch.bool))
+    valid = torch.ones(6, dtype=torch.bool)
+    term = agent.aux_losses(out, obs, valid)["disentangle"]
+    gru = out.extras["gru"].view(6, 10, 64)
+    manual = 0.5 * gru[:, [0, 3, 4, 5, 6, 7, 8, 9]].pow(2).sum(dim=(1, 2)).mean()
+    assert float(term.detach()) == pytest.approx(float(manual.detach()), rel=1e-5)
+    assert float(term.detach()) > 0
+    # invalid steps are excluded from the mean
+    valid[:3] = False
+    term2 = agent.aux_losses(out, obs, valid)["disentangle"]
+    manual2 = 0.5 * gru[3:, [0, 3, 4, 5, 6, 7, 8, 9]].pow(2).sum(dim=(1, 2)).mean()
+    assert float(term2.detach()) == pytest.approx(float(manual2.detach()), rel=1e-5)
+
+
+def _random_storage(agent, t_len=6, n=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    st = RolloutStorage(
+        t_len,
+        n,
+        {
+            "audio": ((2, 65, 26), torch.float32),
+            "target_class": ((), torch.long),
+            "classes_present": ((10,), torch.float32),
+        },
+        agent.hidden_size,
+        "cpu",
+    )
+    st.obs["audio"].copy_(torch.rand(st.obs["audio"].shape, generator=g))
+    st.obs["target_class"].fill_(3)
+    st.obs["classes_present"][..., [3, 5]] = 1
+    st.actions.copy_(torch.randint(0, 4, (t_len, n), generator=g))
+    st.rewards.copy_(torch.randn(t_len, n, generator=g))
+    st.values.copy_(torch.randn(t_len, n, generator=g))
+    st.logprobs.copy_(-torch.rand(t_len, n, generator=g))
+    st.valid.fill_(True)
+    # env 0: the episode ends (Stop) at t=2; t=3 is the reset transition; t=4 a new episode.
+    st.terminated[2, 0] = True
+    st.valid[3, 0] = False
+    st.first[0, :] = True
+    st.first[4, 0] = True
+    return st
+
+
+def test_reset_step_transitions_contribute_nothing():
+    cfg = load_config(tiny())
+    agent = build_agent("avnav-label", cfg.model, {"audio": (2, 65, 26)}, 10)
+    ppo = PPO(agent, cfg.ppo, 10)
+
+    def loss_of(st):
+        st.compute_returns(torch.zeros(2), 0.99, 0.95)
+        mb = next(st.minibatches(1, torch.Generator().manual_seed(0)))
+        agent.zero_grad()
+        loss, terms = ppo.losses(mb, 0.1)
+        loss.backward()
+        grads = torch.cat([p.grad.flatten() for p in agent.parameters() if p.grad is not None])
+        return float(loss.detach()), terms, grads, st.advantages.clone()
+
+    a = _random_storage(agent)
+    base = loss_of(a)
+    b = _random_storage(agent)
+    # Change everything the env reports on the ignored transition: its action, reward,
+    # log-probability, termination flags and on_target label.
+    b.actions[3, 0] = (b.actions[3, 0] + 1) % 4
+    b.rewards[3, 0] = 1000.0
+    b.logprobs[3, 0] = -9.0
+    b.truncated[3, 0] = True
+    b.on_target[3, 0] = True
+    other = loss_of(b)
+    assert other[0] == pytest.approx(base[0], abs=1e-6)
+    assert torch.allclose(other[2], base[2], atol=1e-6)
+    assert torch.equal(other[3], base[3])
+    assert base[3][3, 0] == 0.0
+    # GAE stops at the Stop: advantage at t=2 is r - V (no bootstrap from the next episode).
+    assert float(base[3][2, 0]) == pytest.approx(float(a.rewards[2, 0] - a.values[2, 0]))
+
+
+def test_stop_bce_prefers_stop_on_target():
+    logits = torch.tensor([[5.0, 0.0, 0.0, 0.0], [-5.0, 0.0, 0.0, 0.0]])
+    on = torch.tensor([True, True])
+    p_stop = torch.softmax(logits, dim=-1)[:, 0]
+    assert torch.allclose(stop_bce(logits, on), -torch.log(p_stop), atol=1e-5)
+    assert torch.allclose(stop_bce(logits, ~on), -torch.log1p(-p_stop), atol=1e-5)
+    assert stop_bce(logits, on)[0] < stop_bce(logits, on)[1]
+
+
+def test_unet_shapes_and_mask_range():
+    m = UNetExtractor(10, base=8, mask_max=3.0)
+    x = torch.rand(4, 2, 65, 26)
+    mask = m.mask(x, torch.tensor([0, 3, 5, 9]))
+    assert mask.shape == x.shape and float(mask.min()) >= 0 and float(mask.max()) <= 3.0
+    assert m.estimate(x, torch.zeros(4, dtype=torch.long)).shape == x.shape
+
+
+def test_extractor_checkpoint_errors(tmp_path):
+    p = tmp_path / "e.pt"
+    save_extractor(p, UNetExtractor(7, base=8), {})
+    with pytest.raises(ConfigError, match="trained for 7 classes.*has 10"):
+        load_extractor(p, 10)
+    q = tmp_path / "policy.pt"
+    save_atomic(q, {"kind": "savn-policy"})
+    with pytest.raises(ConfigError, match="not an extractor"):
+        load_extractor(q, 10)
+    cfg = load_config(tiny(model={"agent": "extractor"}))
+    with pytest.raises(ConfigError, match="model.extractor_checkpoint"):
+        build_agent("extractor", cfg.model, {"audio": (2, 65, 26)}, 10)
+
+
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        ("model.agent=nope", "unknown agent 'nope'"),
+        ("ppo.gamma=1.5", "ppo.gamma"),
+        ("train.num_envs=0", "train.num_envs"),
+        ("ppo.lr=-1", "ppo.lr"),
+        ("train.frames=abc", "train.frames.*integer"),
+        ("model.visual=[sonar]", r"model.visual\[0\]"),
+        ("ppo.bogus=1", "ppo.bogus.*unknown key"),
+    ],
+)
+def test_bad_training_config_is_named(override, match):
+    from savn.train import prepare_config
+
+    with pytest.raises(ConfigError, match=match):
+        prepare_config(load_config(tiny(), [override]))
+
+
+def test_eval_plays_each_episode_once_and_baselines(tmp_path):
+    from savn.evaluate import eval_env, evaluate
+    from savn.models import BASELINES
+
+    cfg = load_config(tiny())
+    env = eval_env(cfg, "val", 7, 0, 3, tmp_path)  # 3 envs do not divide 7 episodes
+    s = evaluate(
+        BASELINES["random-perfect-stop"](0), env, 7, progress=False, jsonl=tmp_path / "e.jsonl"
+    )
+    rows = [json.loads(x) for x in (tmp_path / "e.jsonl").read_text().splitlines()]
+    ids = [r["episode_id"] for r in rows]
+    assert s["episodes"] == 7 and len(set(ids)) == 7
+    from savn import _sim
+
+    ds = json.loads(_sim.load_dataset_json(str(next(tmp_path.glob("val-7x2*.json.gz")))))
+    assert sorted(ids) == sorted(e["episode_id"] for e in ds["episodes"])
+    # perfect stopping: every stop is a success, so SR = stopped share
+    assert all(r["success"] == float(r["stopped"]) for r in rows)
+    assert 0 <= s["spl"] <= s["success"] <= 1
+    # deterministic for a seed
+    env2 = eval_env(cfg, "val", 7, 0, 3, tmp_path)
+    s2 = evaluate(BASELINES["random-perfect-stop"](0), env2, 7, progress=False)
+    assert s2 == s
