@@ -9,7 +9,6 @@ import json
 import numpy as np
 import pytest
 import torch
-
 from savn import ConfigError
 from savn.config import load_config
 from savn.models import LEARNED, build_agent

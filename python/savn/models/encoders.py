@@ -34,7 +34,8 @@ class _CNN(nn.Module):
             h, w = _conv_out(h, k, s), _conv_out(w, k, s)
         if h < 1 or w < 1:
             raise ValueError(
-                f"{type(self).__name__}: input {hw} too small for kernels {kernels} / strides {strides}"
+                f"{type(self).__name__}: input {hw} too small for kernels {kernels} / "
+                f"strides {strides}"
             )
         self.flat = 64 * h * w
         self.net = nn.Sequential(
