@@ -16,5 +16,5 @@ train:
   eval_every: 25
   eval_episodes: 100
   checkpoint_every: 5
-  max_minutes: 58
+  max_minutes: 50
 eval: {episodes: 500, split: val}

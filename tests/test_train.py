@@ -283,6 +283,7 @@ def test_unet_shapes_and_mask_range():
     m = UNetExtractor(10, base=8, mask_max=3.0)
     x = torch.rand(4, 2, 65, 26)
     mask = m.mask(x, torch.tensor([0, 3, 5, 9]))
+    mask = mask.detach()
     assert mask.shape == x.shape and float(mask.min()) >= 0 and float(mask.max()) <= 3.0
     assert m.estimate(x, torch.zeros(4, dtype=torch.long)).shape == x.shape
 
@@ -343,3 +344,21 @@ def test_eval_plays_each_episode_once_and_baselines(tmp_path):
     env2 = eval_env(cfg, "val", 7, 0, 3, tmp_path)
     s2 = evaluate(BASELINES["random-perfect-stop"](0), env2, 7, progress=False)
     assert s2 == s
+
+
+def test_supervised_stop_head_is_moved_only_by_the_stop_loss():
+    cfg = load_config(tiny(ppo={"stop_coef": 1.0}))
+    agent = build_agent("avnav-label", cfg.model, {"audio": (2, 65, 26)}, 10)
+    st = _random_storage(agent)
+    st.compute_returns(torch.zeros(2), 0.99, 0.95)
+    mb = next(st.minibatches(1, torch.Generator().manual_seed(0)))
+    out = agent(mb["obs"], mb["h0"], mb["first"])
+    assert torch.allclose(out.logits.exp().sum(-1), torch.ones(len(out.logits)), atol=1e-5)
+    assert float(out.logits.exp()[:, 0].mean().detach()) == pytest.approx(0.25, abs=0.02)
+    cfg.ppo.stop_coef = 1e-12  # PPO terms alone (the stop loss scaled away)
+    ppo = PPO(agent, cfg.ppo, 10)
+    loss, _ = ppo.losses(mb, 0.1)
+    agent.zero_grad()
+    loss.backward()
+    g = agent.actor.weight.grad
+    assert float(g[0].abs().max()) < 1e-9 < float(g[1:].abs().max())

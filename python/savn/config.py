@@ -62,6 +62,13 @@ class ModelConfig:
     # the regulariser alpha * ||h (.) b||^2 on the blocks of absent classes.
     class_block: int = 64
     alpha: float = 0.01
+    # How the policy decides to Stop. `supervised` (default): Stop is a separate Bernoulli head,
+    # P(Stop) = sigmoid(s), trained only by the stop loss (ppo.stop_coef) towards the
+    # privileged `on_target` flag at training time, the three moves a softmax trained by PPO
+    # given "not Stop"; at evaluation the agent stops on its own estimate. `softmax`: one
+    # 4-way softmax trained by PPO (plus the stop loss on its P(Stop) when ppo.stop_coef > 0).
+    # See docs/training.md for why.
+    stop_head: str = "supervised"
     # Extractor agent: the pre-trained U-Net (`savn pretrain-extractor`), frozen.
     extractor_checkpoint: str | None = None
 
@@ -315,6 +322,15 @@ def validate(cfg: Config) -> None:
     if cfg.train.device not in ("auto", "cpu") and not cfg.train.device.startswith("cuda"):
         raise ConfigError(
             f"config `train.device`: expected auto, cpu or cuda[:N], got {cfg.train.device!r}"
+        )
+    if cfg.model.stop_head not in ("supervised", "softmax"):
+        raise ConfigError(
+            f"config `model.stop_head`: expected supervised or softmax, got {cfg.model.stop_head!r}"
+        )
+    if cfg.model.stop_head == "supervised" and cfg.ppo.stop_coef <= 0:
+        raise ConfigError(
+            "config `ppo.stop_coef`: must be > 0 with model.stop_head: supervised (nothing "
+            "else trains the Stop head); use model.stop_head: softmax for PPO-only Stop"
         )
     for i, v in enumerate(cfg.model.visual):
         if v not in ("rgb", "depth"):

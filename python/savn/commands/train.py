@@ -100,6 +100,17 @@ def register(groups) -> None:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_pretrain)
 
+    p = groups["viz"].add_parser(
+        "curves",
+        help="learning curves of training runs (PNG)",
+        description="Reward, SR, SPL and Stop share vs frames for one or more run "
+        "directories, with their validation points.",
+    )
+    p.add_argument("runs", nargs="+", help="run directories")
+    p.add_argument("--labels", nargs="*", default=None, help="legend labels, one per run")
+    p.add_argument("--out", "-o", default="curves.png", help="PNG path")
+    p.set_defaults(func=cmd_viz_curves)
+
     p = groups["bench"].add_parser(
         "train",
         help="end-to-end training frames/s, env vs learner time",
@@ -244,6 +255,18 @@ def cmd_pretrain(args) -> int:
     out = Path(args.out) if args.out else Path(cfg.run_dir) / "extractor"
     res = pretrain_extractor(cfg, out, resolve_device(args.device), progress=not args.no_progress)
     print(json.dumps(res["summary"], indent=2))
+    return 0
+
+
+def cmd_viz_curves(args) -> int:
+    from savn.viz.curves import plot_curves
+
+    if args.labels and len(args.labels) != len(args.runs):
+        from savn import ConfigError
+
+        raise ConfigError(f"--labels: expected {len(args.runs)} labels, got {len(args.labels)}")
+    plot_curves(args.runs, args.out, args.labels)
+    print(f"wrote {args.out}")
     return 0
 
 

@@ -14,6 +14,7 @@ disentanglers' regulariser.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import torch
@@ -27,11 +28,16 @@ NUM_ACTIONS = 4
 
 @dataclass
 class PolicyOutput:
-    logits: torch.Tensor  # [B, 4] (B = T * N in an update)
+    logits: torch.Tensor  # [B, 4] log-probabilities of the actions (B = T * N in an update)
     value: torch.Tensor  # [B]
     hidden: torch.Tensor  # [N, H]: the GRU state after the last step
     # Intermediate tensors some agents regularise (GRU outputs, audio features), [B, ...].
     extras: dict[str, torch.Tensor] = field(default_factory=dict)
+    # The same log-probabilities as PPO may train them: with the supervised Stop head, the
+    # Stop logit enters detached (only the stop loss moves it).
+    ppo_logits: torch.Tensor | None = None
+    # The supervised Stop head's logit s (P(Stop) = sigmoid(s)); None for the softmax head.
+    stop_logit: torch.Tensor | None = None
 
 
 def label_plane(target_class: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -101,6 +107,11 @@ class RecurrentPolicy(nn.Module):
         self.actor = nn.Linear(head, NUM_ACTIONS)
         nn.init.orthogonal_(self.actor.weight, gain=0.01)
         nn.init.zeros_(self.actor.bias)
+        self.supervised_stop = getattr(model_cfg, "stop_head", "softmax") == "supervised"
+        if self.supervised_stop:
+            # P(Stop) starts at 1/4, as with a uniform 4-way softmax.
+            with torch.no_grad():
+                self.actor.bias[0] = -math.log(3.0)
         self.critic = nn.Linear(head, 1)
         nn.init.orthogonal_(self.critic.weight)
         nn.init.zeros_(self.critic.bias)
@@ -183,7 +194,17 @@ class RecurrentPolicy(nn.Module):
         out = out.reshape(t_len * n, -1)
         extras["gru"] = out
         z = self.head_input(out, obs, extras)
-        return PolicyOutput(self.actor(z), self.critic(z).squeeze(-1), h, extras)
+        raw = self.actor(z).float()
+        value = self.critic(z).squeeze(-1)
+        if not self.supervised_stop:
+            logp = F.log_softmax(raw, dim=-1)
+            return PolicyOutput(logp, value, h, extras, ppo_logits=logp)
+        s, moves = raw[:, 0], F.log_softmax(raw[:, 1:], dim=-1)
+
+        def joint(stop):
+            return torch.cat([F.logsigmoid(stop)[:, None], F.logsigmoid(-stop)[:, None] + moves], 1)
+
+        return PolicyOutput(joint(s), value, h, extras, ppo_logits=joint(s.detach()), stop_logit=s)
 
 
 class AVNavLabel(RecurrentPolicy):
@@ -291,8 +312,17 @@ class ExtractorAgent(RecurrentPolicy):
         return self.audio_input(obs)
 
 
+def stop_loss(out: PolicyOutput, on_target: torch.Tensor) -> torch.Tensor:
+    """Per-sample stop loss: BCE between P(Stop) and the privileged `on_target` flag."""
+    if out.stop_logit is not None:
+        return F.binary_cross_entropy_with_logits(
+            out.stop_logit.float(), on_target.float(), reduction="none"
+        )
+    return stop_bce(out.logits, on_target)
+
+
 def stop_bce(logits: torch.Tensor, on_target: torch.Tensor) -> torch.Tensor:
-    """Per-sample binary cross-entropy between the policy's P(Stop) and `on_target`."""
+    """Per-sample binary cross-entropy between a 4-way softmax's P(Stop) and `on_target`."""
     logp = F.log_softmax(logits.float(), dim=-1)
     log_stop = logp[:, 0]
     log_go = torch.logsumexp(logp[:, 1:], dim=-1)

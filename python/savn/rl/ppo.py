@@ -1,7 +1,9 @@
 """The one PPO of savn (clipped surrogate, clipped value loss, entropy bonus, GAE advantages
 normalised over the rollout, Adam with linear LR and clip decay, gradient clipping), for every
 learned agent. Agents add their own loss terms through `policy.aux_losses`; the stop loss
-(`ppo.stop_coef`) is the one training-time use of the privileged `on_target` flag."""
+(`ppo.stop_coef`) is the one training-time use of the privileged `on_target` flag. With the
+supervised Stop head (`model.stop_head`), PPO sees the Stop logit detached: the surrogate, the
+entropy bonus and the ratio move only the three moves, the stop loss alone moves Stop."""
 
 from __future__ import annotations
 
@@ -9,7 +11,7 @@ import torch
 from torch import nn
 from torch.distributions import Categorical
 
-from savn.models.policy import stop_bce
+from savn.models.policy import stop_loss as stop_loss_of
 
 
 def masked_mean(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -36,7 +38,7 @@ class PPO:
         cfg = self.cfg
         out = self.policy(mb["obs"], mb["h0"], mb["first"])
         w = mb["valid"].float()
-        dist = Categorical(logits=out.logits.float())
+        dist = Categorical(logits=out.ppo_logits.float())
         logp = dist.log_prob(mb["actions"])
         ratio = torch.exp(logp - mb["logprobs"])
         adv = mb["advantages"]
@@ -52,7 +54,7 @@ class PPO:
         loss = pg_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
         terms = {"pg_loss": pg_loss, "value_loss": value_loss, "entropy": entropy}
         if cfg.stop_coef > 0:
-            stop_loss = masked_mean(stop_bce(out.logits, mb["on_target"]), w)
+            stop_loss = masked_mean(stop_loss_of(out, mb["on_target"]), w)
             loss = loss + cfg.stop_coef * stop_loss
             terms["stop_loss"] = stop_loss
         for name, term in self.policy.aux_losses(out, mb["obs"], mb["valid"]).items():
