@@ -28,11 +28,14 @@ $(BUILD_STAMP): $(DEPS_STAMP) $(RUST_SRC)
 	$(VENV)/bin/maturin develop --release -q
 	touch $@
 
-# The main job on embedded defaults (synthetic sound bank, procedural scenes; no download).
+# The main job on embedded defaults (synthetic sound bank, procedural scenes; no download):
+# train avnav-label for a few minutes, then evaluate it and random-with-perfect-stop on the
+# same val episodes. Each `make run` starts a fresh run in runs/quickstart/train.
 run: setup
-	$(VENV)/bin/savn episodes generate --config configs/quickstart.yaml --split train --num 2000 --sources 3
-	$(VENV)/bin/savn episodes show runs/quickstart/episodes/train-2000x3.json.gz
-	$(VENV)/bin/savn viz scene --config configs/quickstart.yaml --dataset runs/quickstart/episodes/train-2000x3.json.gz --out runs/quickstart/viz/scene.png
+	rm -rf runs/quickstart/train
+	$(VENV)/bin/savn train --config configs/quickstart.yaml --run-dir runs/quickstart/train
+	$(VENV)/bin/savn eval --checkpoint runs/quickstart/train --split val --json runs/quickstart/eval/avnav-label.json
+	$(VENV)/bin/savn eval --config configs/quickstart.yaml --agent random-perfect-stop --split val --json runs/quickstart/eval/random-perfect-stop.json
 
 lint: setup
 	cargo fmt --all -- --check
