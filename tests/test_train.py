@@ -362,3 +362,35 @@ def test_supervised_stop_head_is_moved_only_by_the_stop_loss():
     loss.backward()
     g = agent.actor.weight.grad
     assert float(g[0].abs().max()) < 1e-9 < float(g[1:].abs().max())
+
+
+def test_env_state_round_trip_replays_exactly():
+    import savn
+
+    cfg = load_config(tiny())
+    env = savn.make_vector_env(cfg, num_envs=3)
+    env.reset(seed=4)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        env.step(rng.integers(0, 4, 3))
+    state = env.get_state()
+    actions = [rng.integers(0, 4, 3) for _ in range(12)]
+
+    def play():
+        out = []
+        for a in actions:
+            obs, r, term, trunc, info = env.step(a)
+            out.append((obs["audio"].copy(), r.copy(), term.copy(), info["episode_id"].copy()))
+        return out
+
+    first = play()
+    env.set_state(state)
+    second = play()
+    for x, y in zip(first, second, strict=True):
+        for u, v in zip(x, y, strict=True):
+            assert np.array_equal(u, v)
+    other = savn.make_vector_env(cfg, num_envs=2)
+    with pytest.raises(ValueError, match="snapshot of 3 envs, this batch has 2"):
+        other.set_state(state)
+    with pytest.raises(ValueError, match="state"):
+        env.set_state("{not json")
