@@ -126,8 +126,7 @@ def agent_from_checkpoint(path, device="cpu"):
     if ck.get("extractor_meta"):
         from savn.models.unet import UNetExtractor
 
-        m = ck["extractor_meta"]
-        extractor = UNetExtractor(m["num_classes"], m["base"], m["depth"], m["mask_max"])
+        extractor = UNetExtractor.from_meta(ck["extractor_meta"])
     agent = build_agent(
         ck["agent"], cfg.model, ck["obs_shapes"], ck["num_classes"], extractor=extractor
     )

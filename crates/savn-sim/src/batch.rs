@@ -342,16 +342,18 @@ impl Batch {
         }
         let mut states = Vec::with_capacity(snap.envs.len());
         for (i, e) in snap.envs.iter().enumerate() {
-            let entry = self.res.scenes.get(e.env.scene_index).ok_or_else(|| {
-                SimError::Argument {
-                    field: format!("state.envs[{i}].scene_index"),
-                    reason: format!(
-                        "expected < {} (the batch's scenes), got {}",
-                        self.res.scenes.len(),
-                        e.env.scene_index
-                    ),
-                }
-            })?;
+            let entry =
+                self.res
+                    .scenes
+                    .get(e.env.scene_index)
+                    .ok_or_else(|| SimError::Argument {
+                        field: format!("state.envs[{i}].scene_index"),
+                        reason: format!(
+                            "expected < {} (the batch's scenes), got {}",
+                            self.res.scenes.len(),
+                            e.env.scene_index
+                        ),
+                    })?;
             if entry.scene.id != e.env.episode.scene_id {
                 return Err(SimError::Argument {
                     field: format!("state.envs[{i}].episode.scene_id"),

@@ -55,6 +55,11 @@ class UNetExtractor(nn.Module):
             "mask_max": self.mask_max,
         }
 
+    @classmethod
+    def from_meta(cls, meta: dict) -> UNetExtractor:
+        """An untrained U-Net of the architecture `meta()` describes."""
+        return cls(meta["num_classes"], meta["base"], meta["depth"], meta["mask_max"])
+
     def mask(self, mixture: torch.Tensor, target_class: torch.Tensor) -> torch.Tensor:
         b, _, f, t = mixture.shape
         m = 2**self.depth
@@ -106,7 +111,7 @@ def load_extractor(path, num_classes: int | None = None) -> UNetExtractor:
             f"extractor checkpoint {path}: trained for {meta['num_classes']} classes, "
             f"the sound bank has {num_classes}"
         )
-    model = UNetExtractor(meta["num_classes"], meta["base"], meta["depth"], meta["mask_max"])
+    model = UNetExtractor.from_meta(meta)
     try:
         model.load_state_dict(ck["state"])
     except RuntimeError as e:

@@ -104,11 +104,7 @@ impl SceneSetConfig {
             .map(|i| {
                 (
                     i,
-                    format!(
-                        "{}-{split}-{i:02}-{}",
-                        self.name,
-                        self.kind(i).name()
-                    ),
+                    format!("{}-{split}-{i:02}-{}", self.name, self.kind(i).name()),
                 )
             })
             .collect())
