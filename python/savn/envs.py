@@ -24,7 +24,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
 from savn import ActionError, _sim
-from savn.config import Config, default_env, load_config
+from savn.config import Config, env_value, load_config
 
 ACTIONS = ("stop", "move_forward", "turn_left", "turn_right")
 
@@ -61,17 +61,6 @@ def core_bank(cfg: Config, with_clips: bool = True):
     """The configured bank as the core's `SoundBank` (validated once, cached per process);
     `with_clips=False` hands over the labels only (for sampling episodes)."""
     return _core_bank(cfg.sounds.bank, cfg.sounds.path, cfg.sounds.seed, with_clips)
-
-
-def env_value(cfg: Config, key: str):
-    """An env field (dotted, e.g. `episode.num_sources`) as the core resolves it: the config's
-    value, else the core's default (defaults live in the core only)."""
-    cur: Any = cfg.env
-    dflt: Any = default_env()
-    for k in key.split("."):
-        dflt = dflt[k]
-        cur = cur.get(k) if isinstance(cur, dict) else None
-    return dflt if cur is None else cur
 
 
 def _sensor_space(name: str, shape, dtype: str, low: float, high: float) -> spaces.Box:
@@ -154,6 +143,16 @@ class SavnVectorEnv(gym.vector.VectorEnv):
     def scenes(self):
         """The scenes of this batch (`savn.scene.Scene`, with `.graph()`)."""
         return self._sim.scenes()
+
+    def get_state(self) -> str:
+        """The batch's resumable state (JSON: episodes, poses, counters, RNG positions)."""
+        return self._sim.snapshot()
+
+    def set_state(self, state: str) -> None:
+        """Continues exactly from a `get_state()` of an env of the same config and size; the
+        next `step` gives what it would have given then."""
+        self._sim.restore(state)
+        self._needs_reset = False
 
     def close_extras(self, **kwargs):
         self._sim = None

@@ -80,7 +80,7 @@ def _default_out(cfg, split, num, sources) -> Path:
 
 def cmd_generate(args) -> int:
     from savn import episodes
-    from savn.envs import env_value
+    from savn.config import env_value
 
     extra = []
     if args.sources is not None:
