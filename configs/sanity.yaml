@@ -12,8 +12,8 @@ sounds: {bank: synth, split: heard}
 model: {agent: avnav-label, visual: []}
 train:
   frames: 720000
-  num_envs: 16
-  eval_every: 25
+  num_envs: 8          # 1200 frames per update (SoundSpaces' Replica runs: 5 envs, 750)
+  eval_every: 50
   eval_episodes: 100
   checkpoint_every: 5
   max_minutes: 50

@@ -40,7 +40,7 @@ def _add_setting(p) -> None:
 
 
 def register(groups) -> None:
-    from savn.models import AGENTS
+    from savn.models import AGENTS, BASELINES
 
     top = groups["top"]
     p = top.add_parser(
@@ -72,7 +72,12 @@ def register(groups) -> None:
     _add_setting(p)
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--checkpoint", default=None, help="policy checkpoint or run directory")
-    g.add_argument("--agent", choices=AGENTS, default=None, help="a baseline by name")
+    g.add_argument(
+        "--agent",
+        choices=list(BASELINES),
+        default=None,
+        help="a baseline by name (learned agents: --checkpoint)",
+    )
     p.add_argument("--split", choices=["train", "val", "test"], default=None)
     p.add_argument("--episodes", type=int, default=None, help="episodes (eval.episodes)")
     p.add_argument("--sources", type=int, default=None, help="sources per episode")
