@@ -147,7 +147,7 @@ def pretrain_extractor(cfg: Config, out_dir, device, progress: bool = True) -> d
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            tot += float(loss) * len(idx)
+            tot += float(loss.detach()) * len(idx)
             cnt += len(idx)
         model.cpu()
         v = mse_of(model, val)
