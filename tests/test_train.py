@@ -394,3 +394,18 @@ def test_env_state_round_trip_replays_exactly():
         other.set_state(state)
     with pytest.raises(ValueError, match="state"):
         env.set_state("{not json")
+
+
+def test_update_replays_the_rollout_log_probs_and_values(tmp_path):
+    """Before any gradient step, the recurrent minibatch forward (whole sequences, state reset
+    at episode starts) reproduces the log-probabilities and values of the rollout: ratio 1."""
+    t = trainer(tmp_path, ppo={"rollout_steps": 12, "num_minibatches": 1})
+    t.collect()
+    st = t.storage
+    assert st.first[1:].any(), "the rollout should contain an episode start"
+    mb = next(st.minibatches(1, torch.Generator().manual_seed(0)))
+    with torch.no_grad():
+        out = t.agent(mb["obs"], mb["h0"], mb["first"])
+    logp = torch.log_softmax(out.logits, -1).gather(1, mb["actions"][:, None]).squeeze(1)
+    assert torch.allclose(logp, mb["logprobs"], atol=1e-5)
+    assert torch.allclose(out.value, mb["values"], atol=1e-5)
