@@ -153,8 +153,7 @@ def pretrain_extractor(cfg: Config, out_dir, device, progress: bool = True) -> d
         v = mse_of(model, val)
         model.to(device)
         history.append({"epoch": epoch, "train_mse": tot / cnt, "val_mse": v})
-        if progress:
-            print(f"epoch {epoch}: train MSE {tot / cnt:.5f}  val MSE {v:.5f}")
+        print(f"epoch {epoch}: train MSE {tot / cnt:.5f}  val MSE {v:.5f}", flush=True)
         if v < best:
             best = v
             model.cpu()
