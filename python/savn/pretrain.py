@@ -147,14 +147,13 @@ def pretrain_extractor(cfg: Config, out_dir, device, progress: bool = True) -> d
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            tot += float(loss) * len(idx)
+            tot += float(loss.detach()) * len(idx)
             cnt += len(idx)
         model.cpu()
         v = mse_of(model, val)
         model.to(device)
         history.append({"epoch": epoch, "train_mse": tot / cnt, "val_mse": v})
-        if progress:
-            print(f"epoch {epoch}: train MSE {tot / cnt:.5f}  val MSE {v:.5f}")
+        print(f"epoch {epoch}: train MSE {tot / cnt:.5f}  val MSE {v:.5f}", flush=True)
         if v < best:
             best = v
             model.cpu()
