@@ -21,9 +21,6 @@ pub const TURN_LEFT: u8 = 2;
 pub const TURN_RIGHT: u8 = 3;
 pub const NUM_ACTIONS: u8 = 4;
 
-/// Unit vector of each heading in the plan.
-pub const HEADING_DIR: [[i32; 2]; 4] = [[0, 1], [-1, 0], [0, -1], [1, 0]];
-
 /// Heading index -> angle in radians (0 faces +y, counter-clockwise positive).
 pub fn heading_angle(h: u8) -> f64 {
     f64::from(h % 4) * std::f64::consts::FRAC_PI_2
