@@ -12,9 +12,14 @@ def plot_examples(model, val: dict, classes, out, num: int = 4) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    # The examples where the mixture is furthest from the target (strong distractors).
+    # Per target class, the example where the mixture is furthest from the target (strong
+    # distractors); the `num` classes with the largest such errors (consecutive samples of one
+    # env are alike, so one per class keeps the picture informative).
     err = ((val["mixture"] - val["target"]) ** 2).mean(axis=(1, 2, 3))
-    pick = np.argsort(err)[::-1][:num]
+    best: dict[int, int] = {}
+    for i in np.argsort(err)[::-1]:
+        best.setdefault(int(val["target_class"][i]), int(i))
+    pick = np.array(sorted(best.values(), key=lambda i: -err[i])[:num])
     m = torch.from_numpy(val["mixture"][pick])
     c = torch.from_numpy(val["target_class"][pick])
     with torch.no_grad():
