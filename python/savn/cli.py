@@ -15,6 +15,7 @@ COMMAND_MODULES = [
     "savn.commands.vision",
     "savn.commands.audio",
     "savn.commands.train",
+    "savn.commands.results",
 ]
 
 GROUPS = {

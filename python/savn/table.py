@@ -1,0 +1,318 @@
+"""The report's Table I from evaluation summaries (`savn eval --json`, `savn reproduce`).
+
+Rows are agents (privileged ones marked), columns are setting (sources x heard / unheard) x
+SPL / SR / SNA, in percent, mean ± standard deviation over the summaries of one cell (one per
+seed). `PAPER` holds the report's numbers (Table I of paper.txt) so ours can sit beside them.
+
+A per-episode breakdown (`breakdown`) reads the JSONL beside each summary: SR / SPL / SNA by
+geodesic-distance bin and by whether the target lies in the start room (rows written by
+`savn reproduce` carry `same_room`; plain `savn eval` rows get the distance bins only).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from pathlib import Path
+
+METRICS = (("spl", "SPL"), ("success", "SR"), ("sna", "SNA"))
+SETTING_ORDER = ("2-heard", "2-unheard", "3-heard", "3-unheard")
+AGENT_ORDER = (
+    "random-perfect-stop",
+    "forward-perfect-stop",
+    "avnav-label",
+    "disentangler",
+    "disentangler-audio",
+    "extractor",
+    "oracle-audio",
+)
+LABELS = {
+    "random-perfect-stop": "Random w/ perfect stopping",
+    "forward-perfect-stop": "Move forward w/ perfect stopping",
+    "avnav-label": "AV-Nav + label (Modified Chen and Jain et al.)",
+    "disentangler": "Class-conditional latent disentangler",
+    "disentangler-audio": "Disentangler on audio features",
+    "extractor": "Class-conditional audio extractor",
+    "oracle-audio": "Oracle clean target audio",
+}
+
+# Table I of the report (percent): agent -> setting -> (SPL, SR, SNA). Transcribed from
+# paper.txt; the report's "Modified Chen and Jain et al." is savn's avnav-label.
+PAPER = {
+    "random-perfect-stop": {s: (5.3, 20.8, 1.8) for s in SETTING_ORDER},
+    "forward-perfect-stop": {s: (0.0, 0.0, 0.0) for s in SETTING_ORDER},
+    "avnav-label": {
+        "2-heard": (7.8, 13.0, 3.1),
+        "2-unheard": (4.3, 7.2, 1.7),
+        "3-heard": (2.2, 4.6, 0.8),
+        "3-unheard": (2.2, 4.0, 0.9),
+    },
+    "disentangler": {
+        "2-heard": (12.8, 22.5, 4.6),
+        "2-unheard": (8.8, 15.6, 3.3),
+        "3-heard": (6.1, 10.6, 2.5),
+        "3-unheard": (4.3, 8.4, 1.7),
+    },
+    "extractor": {
+        "2-heard": (30.5, 53.5, 12.4),
+        "2-unheard": (12.7, 23.1, 4.9),
+        "3-heard": (26.4, 44.8, 10.3),
+        "3-unheard": (6.5, 12.8, 2.2),
+    },
+}
+
+REQUIRED = ("agent", "episodes", "spl", "success", "sna", "num_sources", "sounds")
+
+
+class TableError(ValueError):
+    """A summary file that cannot be read into the table (names the file and the field)."""
+
+
+def _is_summary(d) -> bool:
+    return isinstance(d, dict) and "agent" in d and "episodes" in d and "spl" in d
+
+
+def read_summary(path: Path) -> dict:
+    """One evaluation summary, checked: every field the table needs, with the file named."""
+    try:
+        d = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as e:
+        raise TableError(f"summary {path}: invalid JSON: {e}") from None
+    if not isinstance(d, dict):
+        raise TableError(f"summary {path}: expected a JSON object")
+    for k in REQUIRED:
+        if k not in d:
+            raise TableError(f"summary {path}: missing field `{k}` (not a `savn eval` summary?)")
+    for k in ("spl", "success", "sna"):
+        if not isinstance(d[k], int | float) or not 0.0 <= d[k] <= 1.0:
+            raise TableError(f"summary {path}: field `{k}`: expected a number in [0, 1]")
+    split = d["sounds"].get("split") if isinstance(d["sounds"], dict) else None
+    if split not in ("heard", "unheard"):
+        raise TableError(f"summary {path}: field `sounds.split`: expected heard or unheard")
+    d["setting"] = f"{int(d['num_sources'])}-{split}"
+    d["path"] = str(path)
+    return d
+
+
+def collect(paths) -> list[dict]:
+    """Summaries from files and directories (searched recursively for `*.json`; in a
+    directory, JSON files that are not evaluation summaries, such as an extractor's
+    summary.json, are skipped; a file named explicitly must be one)."""
+    out = []
+    for p in paths:
+        p = Path(p)
+        if p.is_dir():
+            for f in sorted(p.rglob("*.json")):
+                if f.name.startswith("."):
+                    continue
+                try:
+                    d = json.loads(f.read_text())
+                except (json.JSONDecodeError, UnicodeDecodeError):
+                    continue
+                if _is_summary(d):
+                    out.append(read_summary(f))
+        elif p.is_file():
+            out.append(read_summary(p))
+        else:
+            raise FileNotFoundError(f"{p}: no such file or directory")
+    if not out:
+        raise TableError(f"no evaluation summaries under {', '.join(map(str, paths))}")
+    return out
+
+
+def mean_std(values: list[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (ddof 1; nan for a single value)."""
+    n = len(values)
+    m = sum(values) / n
+    if n < 2:
+        return m, float("nan")
+    return m, math.sqrt(sum((v - m) ** 2 for v in values) / (n - 1))
+
+
+def aggregate(summaries: list[dict]) -> dict:
+    """{agent: {setting: {metric: (mean %, std %, n), "episodes": ..., "privileged": ...}}}."""
+    cells: dict = {}
+    for s in summaries:
+        cells.setdefault(s["agent"], {}).setdefault(s["setting"], []).append(s)
+    out: dict = {}
+    for agent, by_setting in cells.items():
+        out[agent] = {}
+        for setting, group in by_setting.items():
+            cell = {}
+            for key, _ in METRICS:
+                m, sd = mean_std([100.0 * g[key] for g in group])
+                cell[key] = (m, sd, len(group))
+            cell["episodes"] = sorted({int(g["episodes"]) for g in group})
+            cell["splits"] = sorted({str(g.get("split", "?")) for g in group})
+            cell["privileged"] = any(bool(g.get("privileged", False)) for g in group)
+            cell["files"] = [g["path"] for g in group]
+            out[agent][setting] = cell
+    return out
+
+
+def _order(keys, order) -> list:
+    known = [k for k in order if k in keys]
+    return known + sorted(k for k in keys if k not in order)
+
+
+def _fmt(m: float, sd: float) -> str:
+    return f"{m:.1f}" if math.isnan(sd) else f"{m:.1f} ± {sd:.1f}"
+
+
+def table_rows(agg: dict, paper: bool = False):
+    """(settings, rows): each row (agent, privileged, {setting: {metric: text}})."""
+    settings = _order({s for a in agg.values() for s in a}, SETTING_ORDER)
+    rows = []
+    for agent in _order(agg.keys(), AGENT_ORDER):
+        priv = any(c["privileged"] for c in agg[agent].values())
+        cells = {}
+        for s in settings:
+            c = agg[agent].get(s)
+            cells[s] = {}
+            for i, (key, _) in enumerate(METRICS):
+                txt = "–" if c is None else _fmt(*c[key][:2])
+                if paper:
+                    ref = PAPER.get(agent, {}).get(s)
+                    txt += f" ({ref[i]:.1f})" if ref else " (–)"
+                cells[s][key] = txt
+        rows.append((agent, priv, cells))
+    return settings, rows
+
+
+def markdown(agg: dict, paper: bool = False) -> str:
+    settings, rows = table_rows(agg, paper)
+    head = ["agent", "seeds"] + [f"{s} {name}" for s in settings for _, name in METRICS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for agent, priv, cells in rows:
+        seeds = sorted({agg[agent][s]["spl"][2] for s in settings if s in agg[agent]})
+        label = f"{agent}{' †' if priv else ''}"
+        vals = [cells[s][k] for s in settings for k, _ in METRICS]
+        lines.append("| " + " | ".join([label, "/".join(map(str, seeds)), *vals]) + " |")
+    eps = sorted({e for a in agg.values() for c in a.values() for e in c["episodes"]})
+    splits = sorted({x for a in agg.values() for c in a.values() for x in c["splits"]})
+    notes = [
+        "",
+        "Percent, mean ± std over seeds (sample std, one summary per seed; a lone seed shows "
+        f"its value). Evaluated on split {'/'.join(splits)}, {'/'.join(map(str, eps))} "
+        "episodes. † privileged: reads the ground-truth target location "
+        "(perfect stopping or clean target audio).",
+    ]
+    if len(eps) > 1:
+        notes.append("Warning: the cells were evaluated on different numbers of episodes.")
+    if paper:
+        notes.append(
+            "In parentheses: the report's Table I (Replica, SoundSpaces; its max std < 0.4)."
+        )
+    return "\n".join(lines + notes) + "\n"
+
+
+def csv_text(agg: dict, paper: bool = False) -> str:
+    settings = _order({s for a in agg.values() for s in a}, SETTING_ORDER)
+    head = ["agent", "privileged"]
+    for s in settings:
+        for _key, name in METRICS:
+            head += [f"{s}/{name}", f"{s}/{name}_std"]
+            if paper:
+                head.append(f"{s}/{name}_paper")
+        head.append(f"{s}/seeds")
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(head)
+    for agent in _order(agg.keys(), AGENT_ORDER):
+        priv = any(c["privileged"] for c in agg[agent].values())
+        row: list = [agent, int(priv)]
+        for s in settings:
+            c = agg[agent].get(s)
+            for i, (key, _) in enumerate(METRICS):
+                if c is None:
+                    row += ["", ""]
+                else:
+                    m, sd, _n = c[key]
+                    row += [f"{m:.4f}", "" if math.isnan(sd) else f"{sd:.4f}"]
+                if paper:
+                    ref = PAPER.get(agent, {}).get(s)
+                    row.append(f"{ref[i]:.1f}" if ref else "")
+            row.append(c["spl"][2] if c else 0)
+        w.writerow(row)
+    return buf.getvalue()
+
+
+# ---------- per-episode breakdown ----------
+
+DISTANCE_BINS = (0.0, 3.0, 6.0, 9.0, float("inf"))
+
+
+def _bin_name(lo: float, hi: float) -> str:
+    return f"{lo:g}-{hi:g} m" if math.isfinite(hi) else f">= {lo:g} m"
+
+
+def read_rows(summary: dict) -> list[dict]:
+    """The per-episode JSONL rows beside a summary (`x.json` -> `x.jsonl`)."""
+    p = Path(summary["path"]).with_suffix(".jsonl")
+    if not p.is_file():
+        raise FileNotFoundError(f"summary {summary['path']}: no per-episode file {p}")
+    rows = []
+    for i, line in enumerate(p.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError as e:
+            raise TableError(f"{p}, line {i}: invalid JSON: {e}") from None
+    return rows
+
+
+def breakdown(summaries: list[dict], bins=DISTANCE_BINS) -> list[dict]:
+    """Rows (agent, setting, group, episodes, SR / SPL / SNA in percent) over every episode of
+    every seed of a cell, grouped by geodesic-distance bin and by start room."""
+    cells: dict = {}
+    for s in summaries:
+        cells.setdefault((s["agent"], s["setting"]), []).extend(read_rows(s))
+    out = []
+    for (agent, setting), rows in cells.items():
+        groups: dict[str, list] = {}
+        for r in rows:
+            d = float(r["geodesic_distance"])
+            for lo, hi in zip(bins[:-1], bins[1:], strict=True):
+                if lo <= d < hi:
+                    groups.setdefault(f"distance {_bin_name(lo, hi)}", []).append(r)
+            if "same_room" in r:
+                key = "target in start room" if r["same_room"] else "target in another room"
+                groups.setdefault(key, []).append(r)
+        for g, rs in groups.items():
+            rec = {"agent": agent, "setting": setting, "group": g, "episodes": len(rs)}
+            for key, name in METRICS:
+                rec[name] = 100.0 * sum(float(r[key]) for r in rs) / len(rs)
+            out.append(rec)
+
+    def key(r):
+        a = AGENT_ORDER.index(r["agent"]) if r["agent"] in AGENT_ORDER else 99
+        s = SETTING_ORDER.index(r["setting"]) if r["setting"] in SETTING_ORDER else 99
+        return (s, a, not r["group"].startswith("distance"), r["group"])
+
+    return sorted(out, key=key)
+
+
+def breakdown_markdown(rows: list[dict]) -> str:
+    lines = [
+        "| setting | agent | group | episodes | SPL | SR | SNA |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['setting']} | {r['agent']} | {r['group']} | {r['episodes']} | "
+            f"{r['SPL']:.1f} | {r['SR']:.1f} | {r['SNA']:.1f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_atomic(path, text: str) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path

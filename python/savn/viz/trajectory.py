@@ -1,0 +1,163 @@
+"""Several agents' paths on one evaluation episode: the top-down map of `savn viz scene`
+(walls, furniture, sources by class, the target, the shortest path) with each agent's path
+replayed from its recorded actions, its stop point (or where it timed out) and its metrics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from savn import ConfigError
+
+FIGSIZE = (10.0, 7.0)
+DPI = 100
+
+
+class EvalRun:
+    """An evaluation summary and its per-episode rows (with actions), the episodes of its
+    dataset and the scenes of its split."""
+
+    def __init__(self, path):
+        from savn.table import read_rows, read_summary
+
+        self.path = Path(path)
+        if self.path.suffix == ".jsonl":
+            self.path = self.path.with_suffix(".json")
+        self.summary = read_summary(self.path)
+        for k in ("dataset", "env", "split"):
+            if k not in self.summary:
+                raise ConfigError(
+                    f"summary {self.path}: missing field `{k}`; trajectories need an "
+                    "evaluation recorded by `savn reproduce` (its rows hold the actions)"
+                )
+        self.rows = {int(r["episode_id"]): r for r in read_rows(self.summary)}
+        if self.rows and "actions" not in next(iter(self.rows.values())):
+            raise ConfigError(
+                f"{self.path.with_suffix('.jsonl')}: rows have no `actions` field; record "
+                "the evaluation with `savn reproduce`"
+            )
+        self._episodes = None
+        self._scenes = None
+
+    @property
+    def label(self) -> str:
+        s = self.summary
+        seed = s.get("train_seed")
+        return s["agent"] + ("" if seed is None else f" (seed {seed})")
+
+    def episodes(self) -> dict:
+        if self._episodes is None:
+            from savn.trajectories import load_dataset
+
+            p = Path(self.summary["dataset"])
+            if not p.is_file():
+                raise FileNotFoundError(f"summary {self.path}: dataset {p} not found")
+            self._episodes = {int(e["episode_id"]): e for e in load_dataset(p)["episodes"]}
+        return self._episodes
+
+    def scenes(self) -> dict:
+        if self._scenes is None:
+            from savn.trajectories import scenes_by_id
+
+            self._scenes = scenes_by_id(self.summary["env"], self.summary["split"])
+        return self._scenes
+
+    def episode(self, eid: int) -> dict:
+        eps = self.episodes()
+        if eid not in eps:
+            raise ConfigError(
+                f"--episode {eid}: not in {self.summary['dataset']} (ids {min(eps)}..{max(eps)})"
+            )
+        return eps[eid]
+
+    def row(self, eid: int) -> dict:
+        if eid not in self.rows:
+            raise ConfigError(f"--episode {eid}: {self.path} did not evaluate it")
+        return self.rows[eid]
+
+    def states(self, eid: int) -> list[tuple[int, int]]:
+        from savn.trajectories import Navigator
+
+        ep = self.episode(eid)
+        nav = Navigator(self.scenes()[ep["scene_id"]])
+        r = self.row(eid)
+        st = r.get("start", ep["start"])
+        return nav.replay(st["node"], st["heading"], [int(c) for c in r["actions"]])["states"]
+
+
+def draw_path(ax, positions, states, color, label, offset=(0.0, 0.0), row=None) -> None:
+    nodes = [s[0] for s in states]
+    xy = positions[nodes] + np.asarray(offset)
+    ax.plot(xy[:, 0], xy[:, 1], "-", color=color, lw=2.0, alpha=0.85, zorder=9, label=label)
+    stopped = row is not None and row.get("stopped", False)
+    ok = row is not None and row.get("success", 0) > 0
+    marker = "o" if ok else ("X" if stopped else "s")
+    ax.scatter(
+        [xy[-1, 0]], [xy[-1, 1]], s=110, marker=marker, color=color, edgecolor="k", zorder=10
+    )
+
+
+def metrics_text(row: dict) -> str:
+    end = "success" if row["success"] > 0 else ("stopped" if row["stopped"] else "timed out")
+    return (
+        f"{end}; SPL {row['spl']:.2f}, SNA {row['sna']:.2f}, {row['num_actions']} actions, "
+        f"{row['collisions']} collisions"
+    )
+
+
+def plot_trajectories(runs, episode: int, out, labels=None) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from savn.sounds import CLASSES
+    from savn.viz.scene import plot_scene
+
+    evs = [EvalRun(r) for r in runs]
+    ep = evs[0].episode(episode)
+    for e in evs[1:]:
+        other = e.episode(episode)
+        if other["scene_id"] != ep["scene_id"] or other["start"] != ep["start"]:
+            raise ConfigError(
+                f"--runs: {e.path} and {evs[0].path} were evaluated on different episodes "
+                f"(episode {episode}: scene {other['scene_id']} vs {ep['scene_id']})"
+            )
+    scene = evs[0].scenes()[ep["scene_id"]]
+    pos = scene.graph()["positions"]
+    fig = plt.figure(figsize=FIGSIZE)
+    ax = fig.add_axes([0.07, 0.12, 0.6, 0.78])
+    plot_scene(scene, ep, CLASSES, ax=ax, show_nodes=False)
+    n = len(evs)
+    lines = []
+    for k, e in enumerate(evs):
+        off = 0.06 * (k - (n - 1) / 2)
+        row = e.row(episode)
+        label = labels[k] if labels else e.label
+        draw_path(ax, pos, e.states(episode), f"C{k + 1}", label, (off, off), row)
+        lines.append(f"{label}: {metrics_text(row)}")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
+    ax.set_title(
+        f"episode {episode} in {scene.id}: geodesic {ep['geodesic_distance']:.1f} m, "
+        f"{ep['optimal_actions']} optimal actions\n(o success, X stopped elsewhere, "
+        "■ timed out)",
+        fontsize=9,
+    )
+    fig.text(0.01, 0.01, "\n".join(lines), fontsize=7, va="bottom", family="monospace")
+    return save(fig, out)
+
+
+def save(fig, out) -> Path:
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp.png")
+    fig.savefig(tmp, dpi=DPI)
+    plt.close(fig)
+    tmp.replace(out)
+    return out
+
+
+__all__ = ["EvalRun", "plot_trajectories"]
