@@ -229,7 +229,7 @@ def _rows(path):
 def test_random_perfect_stop_sr_within_its_monte_carlo_band(tmp_path):
     from savn.trajectories import load_dataset, scenes_by_id
 
-    max_steps, n = 40, 300
+    max_steps, n = 200, 300
     cfg = load_config({**NAV, "env": {**NAV["env"], "max_steps": max_steps}})
     s = _eval_baseline("random-perfect-stop", cfg, n, tmp_path)
     assert s["episodes"] == n
@@ -365,7 +365,9 @@ def test_table_reproduces_known_means_and_stds(tmp_path):
     md = (tmp_path / "t.md").read_text()
     assert "random-perfect-stop †" in md
     assert "20.0 ± 10.0 (12.8)" in md
-    assert "| 3-unheard SPL |" not in md  # columns are "setting metric" headers
+    head = md.splitlines()[0]
+    assert "| 2-heard SPL | 2-heard SR | 2-heard SNA | 3-unheard SPL |" in head
+    assert "2-unheard" not in head  # only the settings that were evaluated
     assert md.index("random-perfect-stop") < md.index("disentangler")
 
 
