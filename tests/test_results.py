@@ -382,6 +382,48 @@ def test_table_names_a_bad_file_and_field(tmp_path, capsys):
     assert main(["table", str(tmp_path / "nothing")]) == 1
 
 
+def test_breakdown_groups_by_distance_and_start_room(tmp_path):
+    from savn import table
+
+    rows = [
+        {"geodesic_distance": 2.0, "same_room": True, "success": 1.0, "spl": 0.8, "sna": 0.5},
+        {"geodesic_distance": 2.5, "same_room": False, "success": 0.0, "spl": 0.0, "sna": 0.0},
+        {"geodesic_distance": 7.0, "same_room": False, "success": 1.0, "spl": 0.4, "sna": 0.2},
+    ]
+    p = tmp_path / "a.json"
+    _summary(p, "extractor", 2, "heard", 0.4, 0.67, 0.23, episodes=3)
+    p.with_suffix(".jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    got = {r["group"]: r for r in table.breakdown(table.collect([p]))}
+    assert got["distance 0-3 m"]["episodes"] == 2
+    assert got["distance 0-3 m"]["SPL"] == pytest.approx(40.0)
+    assert got["distance 6-9 m"]["SR"] == pytest.approx(100.0)
+    assert "distance 3-6 m" not in got
+    assert got["target in start room"]["SNA"] == pytest.approx(50.0)
+    assert got["target in another room"]["episodes"] == 2
+    assert got["target in another room"]["SPL"] == pytest.approx(20.0)
+
+
+def test_room_membership():
+    from savn.scene import generate
+    from savn.trajectories import room_index, same_room
+
+    sj = {"rooms": [{"min": [0, 0], "max": [4, 3]}, {"min": [4, 0], "max": [8, 3]}]}
+    assert room_index(sj, (1.0, 1.0)) == 0
+    assert room_index(sj, (5.0, 2.9)) == 1
+    assert room_index(sj, (8.2, 1.0)) == 1  # outside every room: the nearest
+    # A single room holds every target; an apartment has targets in other rooms too.
+    env = savn.make_env(NAV)
+    for seed in range(5):
+        env.reset(seed=seed)
+        assert same_room(env.scene(), env.episode())
+    scene = generate("apartment", 0)
+    rooms = json.loads(scene.to_json())["rooms"]
+    assert len(rooms) > 1
+    pos = scene.graph()["positions"]
+    idx = {room_index(json.loads(scene.to_json()), p) for p in pos}
+    assert len(idx) == len(rooms)  # every room holds graph nodes
+
+
 # ---------- reproduce end to end, then pictures from its outputs ----------
 
 
@@ -435,6 +477,24 @@ def test_reproduce_runs_end_to_end_and_a_second_call_redoes_nothing(repro):
             assert p.stat().st_mtime_ns == t, f"{p} was rewritten"
 
 
+def test_reproduce_resumes_only_what_is_missing(repro):
+    out = repro["dir"]
+    rd = out / "runs" / "2-heard" / "avnav-label" / "seed0"
+    metrics = (rd / "metrics.jsonl").read_text()
+    (rd / "done.json").unlink()  # as if interrupted after its last checkpoint
+    ev = out / "eval" / "2-heard" / "avnav-label-seed0.json"
+    before = json.loads(ev.read_text())
+    ev.unlink()
+    r = repro["make"]()
+    r.run()
+    ran = [line for line in r.log if line.startswith("ran")]
+    assert ran == ["ran train 2-heard avnav-label seed 0", "ran eval 2-heard avnav-label seed 0"]
+    assert (rd / "metrics.jsonl").read_text() == metrics  # resumed at its budget: no update
+    after = json.loads(ev.read_text())
+    for k in ("success", "spl", "sna", "num_actions"):
+        assert after[k] == before[k]
+
+
 def _png_size(path):
     import matplotlib.image as mpimg
 
@@ -468,6 +528,15 @@ def test_viz_failures_counts_every_failure_and_writes_a_png(repro, tmp_path):
     assert res["failures"] == sum(1 for r in rows if not r["success"])
     assert sum(res["counts"].values()) == res["failures"]
     assert _png_size(out) == tuple(int(x * 100) for x in failures.FIGSIZE)
+    # The random baseline times out; each drawn example is a failure of its category.
+    run = run.with_name("random-perfect-stop-seed0.json")
+    assert main(["viz", "failures", str(run), "-o", str(out), "--json", str(js)]) == 0
+    res = json.loads(js.read_text())
+    by_id = {r["episode_id"]: r for r in _rows(run.with_suffix(".jsonl"))}
+    assert res["failures"] == sum(1 for r in by_id.values() if not r["success"])
+    for cat, f in res["examples"].items():
+        assert not by_id[f["episode_id"]]["success"]
+        assert failures.categorise(f) == cat
 
 
 def test_failure_categories():
@@ -508,7 +577,7 @@ def test_viz_tsne_scores_and_png(tmp_path):
         "--checkpoint",
         str(tmp_path / "run"),
         "--episodes",
-        "4",
+        "12",
         "--max-points",
         "300",
         "-o",

@@ -66,6 +66,7 @@ def play(agent, env, device, max_steps: int, greedy: bool, seed: int = 0) -> lis
                 "estimate": est,
                 "waveform": obs["waveform"][0].copy(),
                 "xy": obs["pose"][0, :2].copy(),
+                "heading": float(obs["pose"][0, 2]),
                 "action": int(a[0]),
                 "probs": probs,
             }
@@ -74,7 +75,14 @@ def play(agent, env, device, max_steps: int, greedy: bool, seed: int = 0) -> lis
         if term[0] or trunc[0]:
             result = {k: float(info[k][0]) for k in ("success", "spl", "sna")}
             steps[-1]["result"] = result
-            steps.append({"xy": obs["pose"][0, :2].copy(), "final": True, "result": result})
+            steps.append(
+                {
+                    "xy": obs["pose"][0, :2].copy(),
+                    "heading": float(obs["pose"][0, 2]),
+                    "final": True,
+                    "result": result,
+                }
+            )
             break
     return steps
 
@@ -118,8 +126,9 @@ def draw_frames(scene, episode, classes, steps, extractor: bool, title: str) -> 
     ax_mix.set_axis_off()
     im_est = None
     if extractor:
+        emax = max(float(s["estimate"].max()) for s in live) or 1.0
         im_est = ax_est.imshow(
-            spectrogram_pair(first["estimate"]), origin="lower", aspect="auto", vmin=0, vmax=vmax
+            spectrogram_pair(first["estimate"]), origin="lower", aspect="auto", vmin=0, vmax=emax
         )
         ax_est.set_title("extracted target (U-Net estimate)", fontsize=8)
     else:
@@ -129,11 +138,12 @@ def draw_frames(scene, episode, classes, steps, extractor: bool, title: str) -> 
     ax_pr.set_ylim(0, 1)
     ax_pr.set_ylabel("P(action)", fontsize=7)
     ax_pr.tick_params(labelsize=7)
-    (path_line,) = ax_map.plot([], [], "-", color="C1", lw=2.2, zorder=9)
-    agent_dot = ax_map.scatter([0], [0], s=90, color="C1", edgecolor="k", zorder=10)
+    (path_line,) = ax_map.plot([], [], "-", color="k", lw=2.0, zorder=9)
+    agent_dot = None
     head = fig.suptitle("", fontsize=9)
     frames = []
     xy = np.array([s["xy"] for s in steps])
+    heading = np.array([s["heading"] for s in steps])
     for t, s in enumerate(steps):
         src = s if not s.get("final") else live[-1]
         im_rgb.set_data(src["rgb"])
@@ -145,7 +155,19 @@ def draw_frames(scene, episode, classes, steps, extractor: bool, title: str) -> 
             b.set_height(float(p))
             b.set_color("#888")
         path_line.set_data(xy[: t + 1, 0], xy[: t + 1, 1])
-        agent_dot.set_offsets(xy[t : t + 1])
+        if agent_dot is not None:
+            agent_dot.remove()
+        # The agent: a white triangle pointing where it faces (heading 0 = +y, left = +90°).
+        agent_dot = ax_map.scatter(
+            xy[t : t + 1, 0],
+            xy[t : t + 1, 1],
+            s=160,
+            marker=(3, 0, float(np.degrees(heading[t]))),
+            color="white",
+            edgecolor="k",
+            lw=1.5,
+            zorder=10,
+        )
         if s.get("final"):
             r = s["result"]
             what = f"end: success {r['success']:.0f}, SPL {r['spl']:.2f}, SNA {r['sna']:.2f}"

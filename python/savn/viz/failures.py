@@ -101,7 +101,7 @@ def plot_failures(run_path, out, json_out=None) -> dict:
 
     from savn.sounds import CLASSES
     from savn.viz.scene import plot_scene
-    from savn.viz.trajectory import EvalRun, draw_path, metrics_text, save
+    from savn.viz.trajectory import EvalRun, draw_path, metrics_text, path_style, save
 
     run = EvalRun(run_path)
     cats = classify(run)
@@ -122,7 +122,12 @@ def plot_failures(run_path, out, json_out=None) -> dict:
         scene = run.scenes()[ep["scene_id"]]
         plot_scene(scene, ep, CLASSES, ax=ax, show_nodes=False)
         draw_path(
-            ax, scene.graph()["positions"], run.states(eid), "C1", run.label, row=run.row(eid)
+            ax,
+            scene.graph()["positions"],
+            run.states(eid),
+            path_style(0),
+            run.label,
+            row=run.row(eid),
         )
         ax.get_legend().remove()
         ax.set_title(f"{head}\nepisode {eid}: {metrics_text(run.row(eid))}", fontsize=8)

@@ -86,13 +86,28 @@ class EvalRun:
         return nav.replay(st["node"], st["heading"], [int(c) for c in r["actions"]])["states"]
 
 
-def draw_path(ax, positions, states, color, label, offset=(0.0, 0.0), row=None) -> None:
+# Agents' paths: colours outside tab10 (the sources' class colours) and distinct dashes.
+PATH_STYLES = (
+    ("#111111", "-"),
+    ("#d4008f", "--"),
+    ("#0072b2", "-."),
+    ("#8b5a00", ":"),
+    ("#6a3d9a", (0, (5, 1, 1, 1))),
+)
+
+
+def path_style(k: int) -> tuple:
+    return PATH_STYLES[k % len(PATH_STYLES)]
+
+
+def draw_path(ax, positions, states, style, label, offset=(0.0, 0.0), row=None) -> None:
+    color, dash = style
     nodes = [s[0] for s in states]
     xy = positions[nodes] + np.asarray(offset)
-    ax.plot(xy[:, 0], xy[:, 1], "-", color=color, lw=2.0, alpha=0.85, zorder=9, label=label)
+    ax.plot(xy[:, 0], xy[:, 1], ls=dash, color=color, lw=2.0, alpha=0.9, zorder=9, label=label)
     stopped = row is not None and row.get("stopped", False)
     ok = row is not None and row.get("success", 0) > 0
-    marker = "o" if ok else ("X" if stopped else "s")
+    marker = "o" if ok else ("X" if stopped else "D")
     ax.scatter(
         [xy[-1, 0]], [xy[-1, 1]], s=110, marker=marker, color=color, edgecolor="k", zorder=10
     )
@@ -135,13 +150,13 @@ def plot_trajectories(runs, episode: int, out, labels=None) -> Path:
         off = 0.06 * (k - (n - 1) / 2)
         row = e.row(episode)
         label = labels[k] if labels else e.label
-        draw_path(ax, pos, e.states(episode), f"C{k + 1}", label, (off, off), row)
+        draw_path(ax, pos, e.states(episode), path_style(k), label, (off, off), row)
         lines.append(f"{label}: {metrics_text(row)}")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
     ax.set_title(
         f"episode {episode} in {scene.id}: geodesic {ep['geodesic_distance']:.1f} m, "
         f"{ep['optimal_actions']} optimal actions\n(o success, X stopped elsewhere, "
-        "■ timed out)",
+        "◆ timed out)",
         fontsize=9,
     )
     fig.text(0.01, 0.01, "\n".join(lines), fontsize=7, va="bottom", family="monospace")
