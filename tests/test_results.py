@@ -495,6 +495,27 @@ def test_reproduce_resumes_only_what_is_missing(repro):
         assert after[k] == before[k]
 
 
+def test_reproduce_refuses_another_configuration_in_the_same_folder(repro):
+    from savn import ConfigError
+    from savn.reproduce import Reproduction
+
+    r = repro["make"]()
+    other = Reproduction(
+        r.out,
+        16,
+        1,
+        ["2-heard"],
+        ["random-perfect-stop"],
+        r.config,
+        ["env.max_steps=7"],
+        episodes=4,
+        device="cpu",
+        progress=False,
+    )
+    with pytest.raises(ConfigError, match="resolved_config_sha256"):
+        other.run()
+
+
 def _png_size(path):
     import matplotlib.image as mpimg
 

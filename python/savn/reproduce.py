@@ -91,6 +91,12 @@ class Reproduction:
         self.log: list[str] = []  # what each job did: "ran" or "skipped"
 
     # ---------- configs ----------
+    def config_hash(self) -> str:
+        import hashlib
+
+        text = json.dumps(self.base.to_dict(), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()
+
     def setting_config(self, setting: str, extra=()):
         from savn.commands.train import setting_overrides
 
@@ -131,18 +137,26 @@ class Reproduction:
         from savn.evaluate import write_json
 
         self.out.mkdir(parents=True, exist_ok=True)
-        write_json(
-            self.out / "plan.json",
-            {
-                "frames": self.frames,
-                "seeds": self.seeds,
-                "settings": self.settings,
-                "agents": self.agents,
-                "config": None if self.config is None else str(self.config),
-                "overrides": self.overrides,
-                "episodes": self.episodes,
-            },
-        )
+        plan = {
+            "frames": self.frames,
+            "seeds": self.seeds,
+            "settings": self.settings,
+            "agents": self.agents,
+            "config": None if self.config is None else str(self.config),
+            "overrides": self.overrides,
+            "episodes": self.episodes,
+            "resolved_config_sha256": self.config_hash(),
+        }
+        old = _read_json(self.out / "plan.json")
+        if old is not None:
+            # Frames, seeds, settings and agents may grow; what every run shares may not change.
+            for k in ("resolved_config_sha256", "episodes"):
+                if old.get(k) != plan[k]:
+                    raise ConfigError(
+                        f"{self.out / 'plan.json'}: `{k}` was {old.get(k)!r}, now {plan[k]!r}: "
+                        "this folder holds runs of another configuration; use another --out"
+                    )
+        write_json(self.out / "plan.json", plan)
         jobs = self.jobs()
         t0 = time.perf_counter()
         for i, job in enumerate(jobs, 1):
