@@ -649,3 +649,20 @@ def test_viz_episode_writes_gif_png_and_wav(repro, tmp_path):
         pytest.skip("imageio not installed: GIF not checked")
     gif = iio.imread(tmp_path / "ep.gif")
     assert gif.shape[0] == res["frames"] and gif.shape[1:3] == (h, w)
+
+
+def test_reproduce_command_line_with_a_baseline_only(tmp_path, capsys):
+    import yaml
+    from savn.cli import main
+
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(TINY))
+    argv = ["reproduce", "--config", str(cfg), "--frames", "16", "--seeds", "2", "--settings",
+            "2-heard", "--agents", "forward-perfect-stop", "--episodes", "3", "--out",
+            str(tmp_path / "o"), "--no-progress"]  # fmt: skip
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "[2/2] eval 2-heard forward-perfect-stop seed 1" in printed
+    assert "forward-perfect-stop †" in (tmp_path / "o" / "table.md").read_text()
+    assert main(argv) == 0
+    assert capsys.readouterr().out.count("already done") == 2

@@ -117,8 +117,10 @@ def register(groups) -> None:
     )
     add_config_args(p)
     p.add_argument("--checkpoint", required=True, help="policy checkpoint or run directory")
-    p.add_argument("--episode", type=int, default=0, help="index into the test set")
-    p.add_argument("--episodes", type=int, default=None, help="size of the test set")
+    p.add_argument("--episode", type=int, default=0, help="episode id in the test set")
+    p.add_argument(
+        "--episodes", type=int, default=None, help="size of the test set (eval.episodes)"
+    )
     p.add_argument("--split", choices=["train", "val", "test"], default="test")
     p.add_argument("--max-steps", type=int, default=100, help="frames drawn at most")
     p.add_argument("--greedy", action="store_true", help="argmax actions")

@@ -23,22 +23,25 @@ SHEET_FRAMES = 8
 
 
 def single_episode_env(cfg, split: str, dataset_path, index: int):
-    """A one-env batch that plays episode `index` of a dataset (written alone to a temporary
-    dataset file)."""
+    """A one-env batch that plays the episode with id `index` of a dataset (written alone to
+    a temporary dataset file)."""
     from savn.config import load_config
     from savn.envs import make_vector_env
     from savn.trajectories import load_dataset
 
     ds = load_dataset(dataset_path)
-    eps = ds["episodes"]
-    if not 0 <= index < len(eps):
-        raise ConfigError(f"--episode: expected 0..{len(eps) - 1} for {dataset_path}, got {index}")
+    eps = [e for e in ds["episodes"] if int(e["episode_id"]) == int(index)]
+    if not eps:
+        ids = [int(e["episode_id"]) for e in ds["episodes"]]
+        raise ConfigError(
+            f"--episode {index}: no such episode id in {dataset_path} (ids {min(ids)}..{max(ids)})"
+        )
     tmp = Path(tempfile.mkdtemp(prefix="savn-episode-")) / "episode.json.gz"
     with gzip.open(tmp, "wt") as f:
-        json.dump({**ds, "episodes": [eps[index]]}, f)
+        json.dump({**ds, "episodes": eps}, f)
     d = cfg.to_dict()
     d["env"] = {**d["env"], "split": split, "episode_order": "sequential"}
-    return make_vector_env(load_config(d), num_envs=1, episodes=str(tmp)), eps[index]
+    return make_vector_env(load_config(d), num_envs=1, episodes=str(tmp)), eps[0]
 
 
 def play(agent, env, device, max_steps: int, greedy: bool, seed: int = 0) -> list[dict]:
@@ -236,19 +239,6 @@ def render_episode(
     title = f"{agent.name}, episode {ep['episode_id']} ({scene.id})"
     frames = draw_frames(scene, ep, CLASSES, steps, agent.name == "extractor", title)
     files = []
-    if gif:
-        try:
-            import imageio.v3 as iio
-        except ImportError:
-            raise ConfigError(
-                "savn viz episode: the GIF needs imageio (pip install 'savn[viz]'); "
-                "the PNG contact sheet and the WAV are written without it"
-            ) from None
-        p = out.with_suffix(".gif")
-        tmp = p.with_name(f".{p.name}.tmp.gif")
-        iio.imwrite(tmp, np.stack(frames), duration=500, loop=0)
-        tmp.replace(p)
-        files.append(str(p))
     import matplotlib.pyplot as plt
 
     p = out.with_suffix(".png")
@@ -256,6 +246,23 @@ def render_episode(
     plt.imsave(tmp, contact_sheet(frames))
     tmp.replace(p)
     files.append(str(p))
+    if gif:
+        try:
+            import imageio.v3 as iio
+        except ImportError:
+            import sys
+
+            print(
+                "savn: warning: no GIF (it needs imageio: pip install 'savn[viz]'); the PNG "
+                "contact sheet and the WAV are written",
+                file=sys.stderr,
+            )
+        else:
+            p = out.with_suffix(".gif")
+            tmp = p.with_name(f".{p.name}.tmp.gif")
+            iio.imwrite(tmp, np.stack(frames), duration=500, loop=0)
+            tmp.replace(p)
+            files.append(str(p))
     wave = np.concatenate([s["waveform"] for s in steps if not s.get("final")], axis=1)
     peak = float(np.abs(wave).max()) or 1.0
     p = out.with_suffix(".wav")
