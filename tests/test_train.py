@@ -409,3 +409,10 @@ def test_update_replays_the_rollout_log_probs_and_values(tmp_path):
     logp = torch.log_softmax(out.logits, -1).gather(1, mb["actions"][:, None]).squeeze(1)
     assert torch.allclose(logp, mb["logprobs"], atol=1e-5)
     assert torch.allclose(out.value, mb["values"], atol=1e-5)
+
+
+def test_agent_names_match_the_registry():
+    from savn.agent_names import BASELINE_NAMES, LEARNED_NAMES
+    from savn.models import BASELINES
+
+    assert tuple(LEARNED) == LEARNED_NAMES and tuple(BASELINES) == BASELINE_NAMES

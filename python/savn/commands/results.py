@@ -9,7 +9,7 @@ from savn.commands import add_config_args
 
 def register(groups) -> None:
     from savn.commands.train import SETTINGS
-    from savn.models import AGENTS
+    from savn.agent_names import AGENT_NAMES as AGENTS
     from savn.reproduce import DEFAULT_AGENTS
 
     top = groups["top"]

@@ -40,7 +40,8 @@ def _add_setting(p) -> None:
 
 
 def register(groups) -> None:
-    from savn.models import AGENTS, BASELINES
+    from savn.agent_names import AGENT_NAMES as AGENTS
+    from savn.agent_names import BASELINE_NAMES as BASELINES
 
     top = groups["top"]
     p = top.add_parser(
