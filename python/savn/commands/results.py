@@ -8,8 +8,8 @@ from savn.commands import add_config_args
 
 
 def register(groups) -> None:
-    from savn.commands.train import SETTINGS
     from savn.agent_names import AGENT_NAMES as AGENTS
+    from savn.commands.train import SETTINGS
     from savn.reproduce import DEFAULT_AGENTS
 
     top = groups["top"]
