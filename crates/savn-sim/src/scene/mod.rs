@@ -354,6 +354,7 @@ impl Scene {
         let inside = |p: &P2| {
             p[0] >= lo[0] - tol && p[0] <= hi[0] + tol && p[1] >= lo[1] - tol && p[1] <= hi[1] + tol
         };
+        split_walls_at_openings(&mut self.walls, &self.openings);
         let mut wall = Vec::with_capacity(self.walls.len());
         for (i, w) in self.walls.iter().enumerate() {
             check_segment(&w.a, &w.b).map_err(|m| err(format!("walls[{i}]"), m))?;
@@ -466,6 +467,57 @@ impl Scene {
             .iter()
             .map(|r| (r.max[0] - r.min[0]) * (r.max[1] - r.min[1]))
             .sum()
+    }
+}
+
+/// Splits every wall that an opening lies on (collinear with it and overlapping it) into the
+/// parts outside the opening, in place of the wall; pieces shorter than [`MIN_WALL_LENGTH`]
+/// are dropped. Walls already split around their openings are left as they are, so this is
+/// idempotent and a saved scene loads back to the same walls. Non-finite segments are left for
+/// the checks that follow to report.
+fn split_walls_at_openings(walls: &mut Vec<Wall>, openings: &[Opening]) {
+    let tol = 1e-6;
+    for o in openings {
+        if o.a.iter().chain(o.b.iter()).any(|v| !v.is_finite()) {
+            continue;
+        }
+        let mut out = Vec::with_capacity(walls.len() + 1);
+        for w in walls.drain(..) {
+            let d = geom::sub(w.b, w.a);
+            let len = geom::norm(d);
+            let finite = w.a.iter().chain(w.b.iter()).all(|v| v.is_finite());
+            if !finite || len < MIN_WALL_LENGTH {
+                out.push(w);
+                continue;
+            }
+            let u = geom::scale(d, 1.0 / len);
+            let off = |p: P2| geom::cross(u, geom::sub(p, w.a)).abs();
+            let at = |p: P2| geom::dot(u, geom::sub(p, w.a));
+            let (first, second) = if at(o.a) <= at(o.b) {
+                (o.a, o.b)
+            } else {
+                (o.b, o.a)
+            };
+            let (t0, t1) = (at(first), at(second));
+            if off(o.a) > tol || off(o.b) > tol || t1 <= tol || t0 >= len - tol {
+                out.push(w);
+                continue;
+            }
+            // The pieces end exactly at the opening's end points (the jambs).
+            let piece = |a: P2, b: P2| Wall {
+                a,
+                b,
+                height: w.height,
+                material: w.material.clone(),
+            };
+            if t0 >= MIN_WALL_LENGTH {
+                out.push(piece(w.a, first));
+            }
+            if len - t1 >= MIN_WALL_LENGTH {
+                out.push(piece(second, w.b));
+            }
+        }
+        *walls = out;
     }
 }
 
