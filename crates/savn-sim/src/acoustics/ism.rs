@@ -10,7 +10,9 @@
 use crate::scene::geom::{self, P2};
 use crate::scene::NUM_BANDS;
 
-use super::paths::{air_gain, dist3, sub3, unit, xy, Arrival, Geometry, P3};
+use super::paths::{
+    air_gain, apply_edge, dist3, sub3, unit, xy, Arrival, Geometry, LEG_SHADOW_MAX, P3,
+};
 use super::{MIN_DISTANCE, SPEED_OF_SOUND};
 
 /// A reflecting surface.
@@ -139,34 +141,92 @@ impl ImageTree {
     }
 
     /// Validated specular arrivals at `receiver`, appended to `out`.
+    ///
+    /// Each path is backtraced from the receiver through the images (last reflection first).
+    /// A reflection point must lie on its surface; every leg must be free of walls, lintels and
+    /// furniture, and the path may not pass through a panel at a reflection point itself
+    /// ([`Geometry::vertex_blocked`]). A reflection point exactly at the shared end of two
+    /// collinear walls belongs to one of them only (the wall for which it is the
+    /// lexicographically smaller end point), so it is not counted twice.
     pub fn arrivals(&self, g: &Geometry, receiver: P3, out: &mut Vec<Arrival>) {
         let mut chain: Vec<u32> = Vec::with_capacity(8);
+        let mut pts: Vec<P3> = Vec::with_capacity(10);
         'images: for k in 0..self.images.len() {
             chain.clear();
+            pts.clear();
             let mut c = k as u32;
             while c != u32::MAX {
                 chain.push(c);
                 c = self.images[c as usize].parent;
             }
-            // Backtrace from the receiver through the images, last reflection first.
             let mut cur = receiver;
+            pts.push(receiver);
             let mut gain = [1.0f64; NUM_BANDS];
+            let mut prev_rank = usize::MAX;
+            // The edge whose reflection boundary the previous / current reflection accounts for.
+            let mut prev_edge = usize::MAX;
             for &m in chain.iter() {
                 let im = &self.images[m as usize];
+                // Two reflections at one point (the path meets a floor-wall or wall-wall corner
+                // exactly): that point starts the next segment (t = 0), and of the two orders of
+                // the pair only the one with increasing reflector rank counts.
+                let rank = match im.refl {
+                    Reflector::Wall(j) => j as usize,
+                    Reflector::Floor => g.num_walls,
+                    Reflector::Ceiling => g.num_walls + 1,
+                };
+                let t_ok = |t: f64| {
+                    t < 1.0 - 1e-9
+                        && (t > 1e-9
+                            || (std::env::var("NOT0").is_err()
+                                && t.abs() <= 1e-9
+                                && prev_rank < rank))
+                };
+                let mut hit_edge = usize::MAX;
                 let (hit, mat) = match im.refl {
                     Reflector::Wall(j) => {
                         let w = &g.panels[j as usize];
-                        let Some((t, _)) =
-                            geom::segment_intersection(xy(cur), xy(im.pos), w.a, w.b)
-                        else {
+                        // Crossing of the backtraced segment with the wall's line.
+                        let (r, sv) = (geom::sub(xy(im.pos), xy(cur)), geom::sub(w.b, w.a));
+                        let den = geom::cross(r, sv);
+                        if den.abs() < 1e-12 {
                             continue 'images;
-                        };
-                        if !(t > 1e-9 && t < 1.0 - 1e-9) {
+                        }
+                        let qp = geom::sub(w.a, xy(cur));
+                        let (t, u) = (geom::cross(qp, sv) / den, geom::cross(qp, r) / den);
+                        if !t_ok(t) {
                             continue 'images;
                         }
                         let h = lerp3(cur, im.pos, t);
                         if h[2] < w.z0 || h[2] > w.z1 {
                             continue 'images;
+                        }
+                        let du = 1e-9;
+                        let inside = (-du..=1.0 + du).contains(&u);
+                        let end = usize::from(u > 0.5);
+                        hit_edge = usize::MAX;
+                        match g.wall_apex[j as usize][end] {
+                            // Near a jamb or free end: the reflection fades across its
+                            // boundary (lit side inside the wall, shadow side past its end).
+                            Some(e) if h[2] <= g.apex_top[e] => {
+                                hit_edge = e;
+                                let (delta, _) = g.edge_detour(cur, im.pos, e);
+                                if !inside && delta >= LEG_SHADOW_MAX {
+                                    continue 'images;
+                                }
+                                apply_edge(delta, !inside, &mut gain);
+                            }
+                            _ => {
+                                if !inside {
+                                    continue 'images;
+                                }
+                                // The end shared with a collinear neighbour belongs to one wall.
+                                let lex_less = |p: P2, q: P2| (p[0], p[1]) < (q[0], q[1]);
+                                let hi_end = if lex_less(w.a, w.b) { 1.0 } else { 0.0 };
+                                if (u - hi_end).abs() <= du {
+                                    continue 'images;
+                                }
+                            }
                         }
                         (h, w.material)
                     }
@@ -181,7 +241,7 @@ impl ImageTree {
                             continue 'images;
                         }
                         let t = (plane - cur[2]) / den;
-                        if !(t > 1e-9 && t < 1.0 - 1e-9) {
+                        if !t_ok(t) {
                             continue 'images;
                         }
                         let h = lerp3(cur, im.pos, t);
@@ -199,7 +259,8 @@ impl ImageTree {
                         (h, mat)
                     }
                 };
-                if g.blocked(cur, hit) {
+                let fresh = dist3(cur, hit) > 1e-9;
+                if fresh && !g.leg(cur, hit, [prev_edge, hit_edge], &mut gain) {
                     continue 'images;
                 }
                 let (a, s) = (&g.absorption[mat], &g.scattering[mat]);
@@ -207,8 +268,17 @@ impl ImageTree {
                     gain[b] *= ((1.0 - a[b]) * (1.0 - s[b])).max(0.0).sqrt();
                 }
                 cur = hit;
+                prev_rank = rank;
+                prev_edge = hit_edge;
+                if fresh {
+                    pts.push(hit);
+                }
             }
-            if g.blocked(cur, self.source) {
+            if !g.leg(cur, self.source, [prev_edge, usize::MAX], &mut gain) {
+                continue;
+            }
+            pts.push(self.source);
+            if pts.windows(3).any(|w| g.vertex_blocked(w[0], w[1], w[2])) {
                 continue;
             }
             let last = &self.images[k];

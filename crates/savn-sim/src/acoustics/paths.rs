@@ -2,6 +2,17 @@
 //! boxes, a flat floor and ceiling) and the non-reflected paths: the direct path with
 //! occlusion, the transmitted direct sound through walls, and the shortest diffracted path via
 //! openings and free wall ends with a Maekawa edge-diffraction attenuation per vertex.
+//!
+//! Edges are continuous across their shadow boundary (Kurze & Anderson 1971, the closed form
+//! of Maekawa's chart on both sides of it): with N = 2 delta f / c the Fresnel number of the
+//! detour delta via the edge, the attenuation is 5 + 20 log10(x / tanh x), x = sqrt(2 pi N), in
+//! the shadow and 5 + 20 log10(x / tan x), x = sqrt(2 pi |N|), on the lit side, where it falls
+//! from 5 dB at the boundary to 0 dB at |N| ~ 0.19. A path that passes an edge on the lit side
+//! (the direct sound, or a leg of a reflection) gets the lit-side term of its nearest edge; a
+//! reflection leg cut by a wall just past an edge is kept, bent around the edge, with the
+//! shadow-side term (faded out between [`LEG_SHADOW_FADE`] and [`LEG_SHADOW_MAX`] of detour).
+//! Detours are measured to the true edge (the jamb or wall end); the points inset from it only
+//! serve the visibility tests of the diffracted legs.
 
 use crate::scene::geom::{self, P2};
 use crate::scene::{Scene, BANDS_HZ, NUM_BANDS};
@@ -61,8 +72,16 @@ pub struct Geometry {
     pub boxes: Vec<BoxObstacle>,
     pub ceiling: f64,
     pub ceiling_material: usize,
-    /// Diffraction points: inset edges of openings and points just past free wall ends.
+    /// Diffraction points: inset edges of openings and points just past free wall ends (for the
+    /// visibility of diffracted legs).
     pub edges: Vec<P2>,
+    /// The true edge of each diffraction point (the jamb or the wall end), a vertical edge from
+    /// the floor up to `apex_top[k]`: path lengths and detours are measured to it.
+    pub apexes: Vec<P2>,
+    pub apex_top: Vec<f64>,
+    /// Per wall, the diffraction edge at its end `a` and at its end `b`, if that end is one (a
+    /// jamb or a free end): reflections near it fade across the reflection boundary.
+    pub wall_apex: Vec<[Option<usize>; 2]>,
     /// Absorption, scattering and transmission loss per band, by material index.
     pub absorption: Vec<[f64; NUM_BANDS]>,
     pub scattering: Vec<[f64; NUM_BANDS]>,
@@ -75,8 +94,17 @@ pub struct Geometry {
 const EDGE_INSET: f64 = 0.05;
 /// Cap of the Maekawa attenuation per diffracting edge (dB).
 const MAX_DIFFRACTION_DB: f64 = 25.0;
+/// Lit-side detours beyond this (metres) attenuate by 0 dB in every band (|N| > 0.19 at 125 Hz).
+const LIT_MAX: f64 = 0.27;
+/// A reflection leg cut by a wall is bent around an edge up to this detour (metres) ...
+pub const LEG_SHADOW_MAX: f64 = 0.5;
+/// ... with full weight up to this detour, then a raised-cosine fade to nothing at the maximum.
+pub const LEG_SHADOW_FADE: f64 = 0.25;
 /// Parametric tolerance excluding a segment's own end points from occlusion tests.
 const T_EPS: f64 = 1e-6;
+/// Distance (metres) within which a path vertex counts as lying on a panel: well above the
+/// rounding of reflection points, well below any geometric detail of a scene (1 mm).
+pub const ON_PANEL_EPS: f64 = 1e-6;
 
 impl Geometry {
     pub fn new(scene: &Scene) -> Geometry {
@@ -119,12 +147,16 @@ impl Geometry {
             .collect();
         // Diffraction points: both edges of every opening, inset towards its middle.
         let mut edges = Vec::new();
+        let mut apexes = Vec::new();
+        let mut apex_top = Vec::new();
         for o in &scene.openings {
             let len = geom::dist(o.a, o.b);
             let inset = EDGE_INSET.min(len / 4.0);
             let u = geom::scale(geom::sub(o.b, o.a), 1.0 / len);
             edges.push(geom::add(o.a, geom::scale(u, inset)));
             edges.push(geom::sub(o.b, geom::scale(u, inset)));
+            apexes.extend([o.a, o.b]);
+            apex_top.extend([o.height, o.height]);
         }
         // Free wall ends (not shared with another wall nor with an opening edge).
         let near = |p: P2, q: P2| geom::dist(p, q) < 1e-3;
@@ -143,6 +175,8 @@ impl Geometry {
                     let len = geom::dist(end, other);
                     let u = geom::scale(geom::sub(end, other), 1.0 / len);
                     edges.push(geom::add(end, geom::scale(u, EDGE_INSET)));
+                    apexes.push(end);
+                    apex_top.push(w.height);
                 }
             }
         }
@@ -152,6 +186,11 @@ impl Geometry {
             .enumerate()
             .map(|(i, r)| (r.min, r.max, scene.room_floor_material_index(i)))
             .collect();
+        let wall_apex = scene
+            .walls
+            .iter()
+            .map(|w| [w.a, w.b].map(|end| apexes.iter().position(|&e| near(e, end))))
+            .collect();
         Geometry {
             panels,
             num_walls,
@@ -159,6 +198,9 @@ impl Geometry {
             ceiling: scene.ceiling_height,
             ceiling_material: scene.ceiling_material_index(),
             edges,
+            apexes,
+            apex_top,
+            wall_apex,
             absorption: table.iter().map(|m| m.absorption).collect(),
             scattering: table.iter().map(|m| m.scattering).collect(),
             transmission_db: table.iter().map(|m| m.transmission_db).collect(),
@@ -237,25 +279,199 @@ impl Geometry {
         self.box_blocks(p, q)
     }
 
-    /// Highest box top crossed by the segment p-q (for the over-the-top diffraction), if any.
-    fn box_top(&self, p: P3, q: P3) -> Option<(f64, f64)> {
-        let d = geom::sub(xy(q), xy(p));
-        let mut best: Option<(f64, f64)> = None;
-        for b in &self.boxes {
-            if let Some((t0, t1)) = geom::ray_rect(xy(p), d, b.min, b.max) {
-                let (t0, t1) = (t0.max(0.0), t1.min(1.0));
-                if t0 < t1 && best.is_none_or(|(h, _)| b.height > h) {
-                    best = Some((b.height, 0.5 * (t0 + t1)));
+    /// Whether a path bending at `v` (a reflection point) from `prev` to `next` passes through
+    /// panels at `v` itself. The open-segment tests of [`Geometry::blocked`] exclude a
+    /// segment's end points, so this closes that gap: a floor reflection exactly below a wall
+    /// or a wall junction, or a wall reflection at a T junction, no longer leaks into the next
+    /// room.
+    ///
+    /// In plan, each panel through `v` leaves it in one direction (`v` at its end) or two (`v`
+    /// inside it). The two legs split the directions around `v` into two arcs; the path is cut
+    /// off when both arcs hold a panel direction (the legs lie in different sectors between
+    /// walls). A wall that only touches the path at its free end (a jamb) leaves one arc free:
+    /// the edge terms of the legs handle that graze, continuously on both sides.
+    pub fn vertex_blocked(&self, prev: P3, v: P3, next: P3) -> bool {
+        let tol = ON_PANEL_EPS;
+        let (a, b) = (geom::sub(xy(prev), xy(v)), geom::sub(xy(next), xy(v)));
+        if geom::norm(a) < tol || geom::norm(b) < tol {
+            return false;
+        }
+        let angle = |w: P2| geom::cross(a, w).atan2(geom::dot(a, w));
+        let eps = 1e-9;
+        let mut tb = angle(b);
+        if tb <= -std::f64::consts::PI + eps {
+            tb = std::f64::consts::PI;
+        }
+        let (lo, hi) = if tb >= 0.0 { (0.0, tb) } else { (tb, 0.0) };
+        let (mut in_first, mut in_second) = (false, false);
+        for w in &self.panels {
+            if v[2] < w.z0 - tol || v[2] > w.z1 + tol {
+                continue;
+            }
+            if geom::point_segment_dist(xy(v), w.a, w.b) > tol {
+                continue;
+            }
+            let d = geom::sub(w.b, w.a);
+            let at_a = geom::dist(xy(v), w.a) <= tol;
+            let at_b = geom::dist(xy(v), w.b) <= tol;
+            let dirs: &[P2] = match (at_a, at_b) {
+                (true, false) => &[d],
+                (false, true) => &[[-d[0], -d[1]]],
+                (false, false) => &[d, [-d[0], -d[1]]],
+                (true, true) => &[],
+            };
+            for &dir in dirs {
+                let mut t = angle(dir);
+                if t <= -std::f64::consts::PI + eps {
+                    t = std::f64::consts::PI;
+                }
+                // The legs at angles 0 and tb cut the circle into (lo, hi) and the rest.
+                if t > lo + eps && t < hi - eps {
+                    in_first = true;
+                } else if t > hi + eps || t < lo - eps {
+                    in_second = true;
                 }
             }
         }
+        in_first && in_second
+    }
+
+    /// The box top the segment p-q passes closest to (for the over-the-top diffraction): the
+    /// top edge point under (or over) the lowest point of the segment above each footprint it
+    /// crosses, the one with the smallest clearance (negative when the segment goes through
+    /// the box). Returns that point.
+    fn box_top(&self, p: P3, q: P3) -> Option<P3> {
+        let d = geom::sub(xy(q), xy(p));
+        let mut best: Option<(f64, P3)> = None;
+        for b in &self.boxes {
+            if let Some((t0, t1)) = geom::ray_rect(xy(p), d, b.min, b.max) {
+                let (t0, t1) = (t0.max(0.0), t1.min(1.0));
+                if t0 >= t1 {
+                    continue;
+                }
+                let t = if q[2] < p[2] { t1 } else { t0 };
+                let z = p[2] + t * (q[2] - p[2]);
+                let clear = z - b.height;
+                if best.is_none_or(|(c, _)| clear < c) {
+                    let top = [p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1]), b.height];
+                    best = Some((clear, top));
+                }
+            }
+        }
+        best.map(|b| b.1)
+    }
+
+    /// Detour (metres) of the path p -> vertical edge k -> q over the straight p-q, and the
+    /// point on the edge the detour passes (the edge runs from the floor to `apex_top[k]`).
+    pub fn edge_detour(&self, p: P3, q: P3, k: usize) -> (f64, P3) {
+        let e = self.apexes[k];
+        let (dp, dq) = (geom::dist(xy(p), e), geom::dist(xy(q), e));
+        let z = if dp + dq > 1e-12 {
+            p[2] + (q[2] - p[2]) * dp / (dp + dq)
+        } else {
+            p[2]
+        };
+        let v = [e[0], e[1], z.clamp(0.0, self.apex_top[k])];
+        (dist3(p, v) + dist3(v, q) - dist3(p, q), v)
+    }
+
+    /// The edge with the smallest detour for the segment p-q, if any edge exists, leaving out
+    /// the edges in `skip` (an end point's own edge).
+    fn nearest_edge(&self, p: P3, q: P3, skip: [usize; 2]) -> Option<(usize, f64, P3)> {
+        let mut best: Option<(usize, f64, P3)> = None;
+        for k in 0..self.apexes.len() {
+            if skip.contains(&k) {
+                continue;
+            }
+            let (delta, v) = self.edge_detour(p, q, k);
+            if best.is_none_or(|b| delta < b.1) {
+                best = Some((k, delta, v));
+            }
+        }
         best
+    }
+
+    /// Lit-side edge and box-top attenuation of an unobstructed segment p-q, multiplied into
+    /// `gain` (amplitude per band): the nearest edge's and the nearest box top's lit-side terms.
+    fn lit_attenuation(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) {
+        if let Some((_, delta, _)) = self.nearest_edge(p, q, skip) {
+            apply_edge(delta, false, gain);
+        }
+        if let Some(top) = self.box_top(p, q) {
+            apply_edge(dist3(p, top) + dist3(top, q) - dist3(p, q), false, gain);
+        }
+    }
+
+    /// One leg p-q of a reflected path: its edge attenuation multiplied into `gain`; false if
+    /// the leg is blocked. An unobstructed leg gets the lit-side terms of [`lit_attenuation`];
+    /// a leg cut only by walls is bent around its nearest edge when the detour is below
+    /// [`LEG_SHADOW_MAX`] and both parts of the bent leg are free (shadow-side term, faded).
+    /// Edges in `skip` (those whose reflection boundary an end point's reflection already
+    /// accounts for; `usize::MAX` for none) are left out.
+    pub fn leg(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) -> bool {
+        if !self.blocked(p, q) {
+            self.lit_attenuation(p, q, skip, gain);
+            return true;
+        }
+        if self.box_blocks(p, q) {
+            return false;
+        }
+        let Some((k, delta, v)) = self.nearest_edge(p, q, skip) else {
+            return false;
+        };
+        if delta >= LEG_SHADOW_MAX {
+            return false;
+        }
+        let at = [self.edges[k][0], self.edges[k][1], v[2]];
+        if self.blocked(p, at) || self.blocked(at, q) {
+            return false;
+        }
+        apply_edge(delta, true, gain);
+        true
+    }
+}
+
+/// Multiplies the edge attenuation of a detour `delta` into `gain`: lit side (`shadow` false)
+/// as [`edge_db`]; shadow side as [`edge_db`] faded out (raised cosine in energy) between
+/// [`LEG_SHADOW_FADE`] and [`LEG_SHADOW_MAX`], for bent reflection legs and reflections past a
+/// wall's end. The caller drops the path when `delta >= LEG_SHADOW_MAX`.
+pub fn apply_edge(delta: f64, shadow: bool, gain: &mut [f64; NUM_BANDS]) {
+    let fade = if !shadow || delta <= LEG_SHADOW_FADE {
+        1.0
+    } else {
+        let u = ((delta - LEG_SHADOW_FADE) / (LEG_SHADOW_MAX - LEG_SHADOW_FADE)).min(1.0);
+        (0.5 * (1.0 + (std::f64::consts::PI * u).cos())).sqrt()
+    };
+    if !shadow && delta >= LIT_MAX {
+        return;
+    }
+    for (b, g) in gain.iter_mut().enumerate() {
+        *g *= fade * db_to_gain(-edge_db(delta, shadow, BANDS_HZ[b]));
     }
 }
 
 /// Amplitude factor of air absorption over `d` metres, per band.
 pub fn air_gain(d: f64) -> [f64; NUM_BANDS] {
     std::array::from_fn(|b| 10f64.powf(-AIR_DB_PER_M[b] * d / 20.0))
+}
+
+/// Edge attenuation (dB) for a detour `delta` (metres, >= 0) at frequency `f`: in the shadow
+/// (`shadow` true) Maekawa's [`maekawa_db`]; on the lit side Kurze & Anderson's
+/// 5 + 20 log10(x / tan x), x = sqrt(2 pi N), from 5 dB at the boundary down to 0 dB. Both sides
+/// meet at 5 dB for delta = 0, so the level is continuous across the shadow boundary.
+pub fn edge_db(delta: f64, shadow: bool, f: f64) -> f64 {
+    if shadow {
+        return maekawa_db(delta, f);
+    }
+    let n = 2.0 * delta.max(0.0) * f / SPEED_OF_SOUND;
+    let x = (2.0 * std::f64::consts::PI * n).sqrt();
+    if x < 1e-6 {
+        5.0
+    } else if x >= 1.2 {
+        0.0
+    } else {
+        (5.0 + 20.0 * (x / x.tan()).log10()).max(0.0)
+    }
 }
 
 /// Maekawa's barrier attenuation (dB) for path-length difference `delta` at frequency `f`,
@@ -284,7 +500,7 @@ pub struct EdgePaths {
     pub source: P3,
     /// Vertex height used for the diffraction legs.
     pub z: f64,
-    /// Plan path length source -> edge k (infinite if unreachable).
+    /// Plan path length source -> (true) edge k (infinite if unreachable).
     pub dist: Vec<f64>,
     /// Previous edge on the path (usize::MAX = straight from the source).
     pub prev: Vec<usize>,
@@ -302,7 +518,7 @@ impl EdgePaths {
         let s = [source[0], source[1], z];
         for k in 0..n {
             if !g.blocked(s, at(k)) {
-                dist[k] = geom::dist(xy(source), g.edges[k]);
+                dist[k] = geom::dist(xy(source), g.apexes[k]);
             }
         }
         // Dense Dijkstra: the edge count is small (two per opening plus free wall ends).
@@ -321,7 +537,7 @@ impl EdgePaths {
                 if done[v] || v == u {
                     continue;
                 }
-                let nd = dist[u] + geom::dist(g.edges[u], g.edges[v]);
+                let nd = dist[u] + geom::dist(g.apexes[u], g.apexes[v]);
                 if nd < dist[v] && !g.blocked(at(u), at(v)) {
                     dist[v] = nd;
                     prev[v] = u;
@@ -336,12 +552,12 @@ impl EdgePaths {
         }
     }
 
-    /// Plan vertices of the path source -> ... -> edge k (edge points only).
-    fn chain(&self, g: &Geometry, k: usize) -> Vec<P2> {
-        let mut v = vec![g.edges[k]];
+    /// Edges of the path source -> ... -> edge k, in order.
+    fn chain(&self, k: usize) -> Vec<usize> {
+        let mut v = vec![k];
         let mut c = self.prev[k];
-        while c != usize::MAX && v.len() <= g.edges.len() {
-            v.push(g.edges[c]);
+        while c != usize::MAX && v.len() <= self.prev.len() {
+            v.push(c);
             c = self.prev[c];
         }
         v.reverse();
@@ -349,9 +565,10 @@ impl EdgePaths {
     }
 }
 
-/// The non-reflected arrivals at `receiver`: the direct sound when unoccluded (furniture only
-/// occluding: diffraction over its top); otherwise the direct sound through the walls it
-/// crosses (transmission loss) and the shortest diffracted path through openings.
+/// The non-reflected arrivals at `receiver`: the direct sound when no wall is in the way (with
+/// the lit-side terms of the nearest edge and box top, or the over-the-top diffraction of the
+/// box in the way); otherwise the direct sound through the walls it crosses (transmission
+/// loss) and the shortest diffracted path through openings and around free wall ends.
 pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec<Arrival>) {
     let s = ep.source;
     let d = dist3(s, receiver).max(MIN_DISTANCE);
@@ -362,18 +579,15 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
     if crossed.is_empty() {
         let mut gain: [f64; NUM_BANDS] = std::array::from_fn(|b| air[b] / d);
         if g.box_blocks(s, receiver) {
-            // Over the top of the highest box on the way.
-            if let Some((h, t)) = g.box_top(s, receiver) {
-                let top = [
-                    s[0] + t * (receiver[0] - s[0]),
-                    s[1] + t * (receiver[1] - s[1]),
-                    h,
-                ];
+            // Over the top of the box on the way (shadow side).
+            if let Some(top) = g.box_top(s, receiver) {
                 let delta = dist3(s, top) + dist3(top, receiver) - dist3(s, receiver);
                 for (b, v) in gain.iter_mut().enumerate() {
-                    *v *= db_to_gain(-maekawa_db(delta, BANDS_HZ[b]));
+                    *v *= db_to_gain(-edge_db(delta, true, BANDS_HZ[b]));
                 }
             }
+        } else {
+            g.lit_attenuation(s, receiver, [usize::MAX; 2], &mut gain);
         }
         out.push(Arrival {
             delay: dist3(s, receiver) / SPEED_OF_SOUND,
@@ -402,7 +616,7 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
         if !ep.dist[k].is_finite() {
             continue;
         }
-        let total = ep.dist[k] + geom::dist(g.edges[k], xy(receiver));
+        let total = ep.dist[k] + geom::dist(g.apexes[k], xy(receiver));
         if total < best.0 && !g.blocked([g.edges[k][0], g.edges[k][1], ep.z], r_at) {
             best = (total, k);
         }
@@ -410,7 +624,8 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
     if best.1 == usize::MAX {
         return;
     }
-    let chain = ep.chain(g, best.1);
+    let ids = ep.chain(best.1);
+    let chain: Vec<P2> = ids.iter().map(|&k| g.apexes[k]).collect();
     let mut pts = Vec::with_capacity(chain.len() + 2);
     pts.push(xy(s));
     pts.extend_from_slice(&chain);
@@ -424,8 +639,20 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
     for w in pts.windows(3) {
         let delta = geom::dist(w[0], w[1]) + geom::dist(w[1], w[2]) - geom::dist(w[0], w[2]);
         for (b, v) in gain.iter_mut().enumerate() {
-            *v *= db_to_gain(-maekawa_db(delta, BANDS_HZ[b]));
+            *v *= db_to_gain(-edge_db(delta, true, BANDS_HZ[b]));
         }
+    }
+    // Each leg also passes other edges on their lit side (a leg that grazes the next edge is
+    // at that edge's shadow boundary, where its level must meet the path bent around it).
+    let mut legs: Vec<(P3, usize)> = Vec::with_capacity(ids.len() + 2);
+    legs.push((s, usize::MAX));
+    legs.extend(
+        ids.iter()
+            .map(|&k| ([g.apexes[k][0], g.apexes[k][1], ep.z], k)),
+    );
+    legs.push((receiver, usize::MAX));
+    for w in legs.windows(2) {
+        g.lit_attenuation(w[0].0, w[1].0, [w[0].1, w[1].1], &mut gain);
     }
     let last = chain[chain.len() - 1];
     out.push(Arrival {

@@ -10,6 +10,13 @@
 //! Estimator: a ray of energy E crossing a sphere of radius R along a chord of length l adds
 //! E * l / V * 4 pi = 3 E l / R^3, which for the direct sound averages to 1 / d^2 (the energy
 //! of an arrival of amplitude 1 / d): histograms are in squared-sample units of the RIR.
+//!
+//! Receivers next to a wall: a sphere may reach through a wall (nodes stand 0.25 m from walls,
+//! the sphere's radius is 0.5 m). A chord counts only if its midpoint sees the receiver (no
+//! panel between them), so no energy from the far side of a wall is recorded; the estimator is
+//! then divided by the fraction of the sphere's volume that rays on the receiver's side can
+//! reach (not behind a panel, not inside furniture, between floor and ceiling), which keeps
+//! the diffuse-field level of such receivers unbiased.
 
 use rand::Rng;
 use rayon::prelude::*;
@@ -133,6 +140,89 @@ impl ReceiverGrid {
                 }
             }
         }
+    }
+}
+
+/// Per receiver: the panels that cut its sphere, and the estimator constant divided by the
+/// reachable fraction of the sphere's volume.
+struct ReceiverVis {
+    near: Vec<Vec<u32>>,
+    k_est: Vec<f64>,
+}
+
+/// Whether the segment p-q crosses panel `w` (the open segment, as in `Geometry::blocked`).
+#[inline]
+fn crosses_panel(w: &super::paths::Panel, p: P3, q: P3) -> bool {
+    match geom::segment_intersection(xy(p), xy(q), w.a, w.b) {
+        Some((t, _)) if t > 1e-9 && t < 1.0 - 1e-9 => {
+            let z = p[2] + t * (q[2] - p[2]);
+            z >= w.z0 && z <= w.z1
+        }
+        _ => false,
+    }
+}
+
+impl ReceiverVis {
+    fn new(g: &Geometry, receivers: &[P3], r: f64) -> ReceiverVis {
+        // Sample points of the sphere: cell centres of an 11^3 grid over its bounding cube.
+        const N: usize = 11;
+        let offsets: Vec<P3> = (0..N * N * N)
+            .filter_map(|i| {
+                let f = |k: usize| ((k as f64 + 0.5) / N as f64 * 2.0 - 1.0) * r;
+                let p = [f(i % N), f(i / N % N), f(i / (N * N))];
+                (p[0] * p[0] + p[1] * p[1] + p[2] * p[2] <= r * r).then_some(p)
+            })
+            .collect();
+        let k0 = 3.0 / (r * r * r);
+        let mut near = Vec::with_capacity(receivers.len());
+        let mut k_est = Vec::with_capacity(receivers.len());
+        for &c in receivers {
+            let panels: Vec<u32> = g
+                .panels
+                .iter()
+                .enumerate()
+                .filter(|(_, w)| {
+                    geom::point_segment_dist(xy(c), w.a, w.b) < r
+                        && w.z0 < c[2] + r
+                        && w.z1 > c[2] - r
+                })
+                .map(|(i, _)| i as u32)
+                .collect();
+            let boxes: Vec<usize> = (0..g.boxes.len())
+                .filter(|&b| {
+                    let bx = &g.boxes[b];
+                    let q = [
+                        c[0].clamp(bx.min[0], bx.max[0]),
+                        c[1].clamp(bx.min[1], bx.max[1]),
+                    ];
+                    geom::dist(q, xy(c)) < r && bx.height > c[2] - r
+                })
+                .collect();
+            let open = c[2] - r > 0.0 && c[2] + r < g.ceiling;
+            let frac = if panels.is_empty() && boxes.is_empty() && open {
+                1.0
+            } else {
+                let seen = offsets
+                    .iter()
+                    .filter(|o| {
+                        let p = [c[0] + o[0], c[1] + o[1], c[2] + o[2]];
+                        p[2] > 0.0
+                            && p[2] < g.ceiling
+                            && !boxes.iter().any(|&b| {
+                                let bx = &g.boxes[b];
+                                geom::point_in_rect(xy(p), bx.min, bx.max) && p[2] < bx.height
+                            })
+                            && !panels
+                                .iter()
+                                .any(|&i| crosses_panel(&g.panels[i as usize], c, p))
+                    })
+                    .count();
+                (seen as f64 / offsets.len() as f64).max(0.05)
+            };
+            near.push(panels);
+            k_est.push(k0 / frac);
+        }
+        ReceiverVis { near, k_est }
     }
 }
 
@@ -388,15 +478,15 @@ pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> His
     let accel = Accel::new(g);
     let r = p.radius;
     let r2 = r * r;
-    let k_est = 3.0 / (r * r * r);
+    let vis = ReceiverVis::new(g, receivers, r);
     let max_len = p.max_time * SPEED_OF_SOUND;
     let e0 = 1.0 / f64::from(p.rays);
-    // Air absorption (energy) at each bin's centre time, per band, times the estimator constant.
+    // Air absorption (energy) at each bin's centre time, per band.
     let air: Vec<[f64; NUM_BANDS]> = (0..bins)
         .map(|i| {
             let dist = (i as f64 + 0.5) * p.bin_s * SPEED_OF_SOUND;
             std::array::from_fn(|b| {
-                k_est * (-AIR_DB_PER_M[b] * std::f64::consts::LN_10 / 10.0 * dist).exp()
+                (-AIR_DB_PER_M[b] * std::f64::consts::LN_10 / 10.0 * dist).exp()
             })
         })
         .collect();
@@ -439,8 +529,19 @@ pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> His
                         if bin >= bins {
                             return;
                         }
+                        let near = &vis.near[i as usize];
+                        if !near.is_empty() {
+                            let tm = 0.5 * (a + b);
+                            let m = [o[0] + tm * d[0], o[1] + tm * d[1], o[2] + tm * d[2]];
+                            if near
+                                .iter()
+                                .any(|&w| crosses_panel(&g.panels[w as usize], m, c))
+                            {
+                                return;
+                            }
+                        }
                         let base = ((i as usize) * bins + bin) * NUM_BANDS;
-                        let l = b - a;
+                        let l = (b - a) * vis.k_est[i as usize];
                         let a = &air[bin];
                         for k in 0..NUM_BANDS {
                             data[base + k] += (energy[k] * l * a[k]) as f32;
