@@ -36,7 +36,7 @@ class AudioSettings:
     ism_order: int | None = None
     """Image-source order over walls, floor and ceiling (default 3)."""
     rays: int | None = None
-    """Rays traced per source for the late tail (default 4000; 0 = no tail)."""
+    """Rays traced per source for the late tail (default 2000; 0 = no tail)."""
     receiver_radius: float | None = None
     """Receiver sphere radius of the ray tracer in metres (default 0.5)."""
     ear_height: float | None = None
