@@ -10,7 +10,8 @@
 //!   H(w, theta) = (1 + j alpha w / 2w0) / (1 + j w / 2w0), w0 = c/a,
 //!   alpha = (1 + alpha_min/2) + (1 - alpha_min/2) cos(theta / theta_min * pi), alpha_min 0.1,
 //!   theta_min 150 degrees, taken at the band centres and applied through the band kernel.
-//! - The late tail: per-band noise (independent white noise per band through power-complementary octave masks) shaped by the
+//! - The late tail: per-band noise (independent white noise per band through power-complementary
+//!   octave masks, flat over the octave with 1/3-octave crossovers at the edges) shaped by the
 //!   square root of the histogram energy per sample, interpolated between bin centres; the two
 //!   ears use independent noise, so the diffuse tail is decorrelated between them.
 
@@ -171,6 +172,9 @@ pub fn render_arrivals(
     }
 }
 
+/// Half-width (octaves) of the crossover between adjacent tail bands at their common edge.
+pub const TAIL_CROSSOVER: f64 = 1.0 / 6.0;
+
 /// Octave-band noises whose variances sum to 1 (independent per band and ear).
 #[derive(Clone, Debug)]
 pub struct TailNoise {
@@ -186,19 +190,31 @@ impl TailNoise {
         let fwd = planner.plan_fft_forward(len);
         let inv = planner.plan_fft_inverse(len);
         let mut data = vec![0f32; 2 * NUM_BANDS * len];
-        let logc: Vec<f64> = BANDS_HZ.iter().map(|f| f.log2()).collect();
+        // Band b spans the octave between the edges (geometric means of adjacent centres);
+        // neighbours cross over power-complementarily within +-TAIL_CROSSOVER octave of each
+        // edge, so a band's decay stays in its own octave.
+        let log_edges: Vec<f64> = (1..NUM_BANDS)
+            .map(|b| 0.5 * (BANDS_HZ[b - 1].log2() + BANDS_HZ[b].log2()))
+            .collect();
+        let w = TAIL_CROSSOVER;
+        // Share of the band above edge k at log-frequency lf (0 below, 1 above the crossover).
+        let above = |k: usize, lf: f64| -> f64 {
+            let s = ((lf - (log_edges[k] - w)) / (2.0 * w)).clamp(0.0, 1.0);
+            (0.5 * PI * s).sin()
+        };
+        let below = |k: usize, lf: f64| -> f64 {
+            let s = ((lf - (log_edges[k] - w)) / (2.0 * w)).clamp(0.0, 1.0);
+            (0.5 * PI * s).cos()
+        };
         let mask = |b: usize, f: f64| -> f64 {
             let lf = f.max(1e-3).log2();
-            if (b == 0 && lf <= logc[0]) || (b == NUM_BANDS - 1 && lf >= logc[NUM_BANDS - 1]) {
-                return 1.0;
-            }
-            if b > 0 && lf >= logc[b - 1] && lf <= logc[b] {
-                return (0.5 * PI * (lf - logc[b - 1])).sin();
-            }
-            if b + 1 < NUM_BANDS && lf >= logc[b] && lf <= logc[b + 1] {
-                return (0.5 * PI * (lf - logc[b])).cos();
-            }
-            0.0
+            let lo = if b == 0 { 1.0 } else { above(b - 1, lf) };
+            let hi = if b + 1 == NUM_BANDS {
+                1.0
+            } else {
+                below(b, lf)
+            };
+            lo * hi
         };
         let err = |e: realfft::FftError| SimError::Internal(format!("tail noise FFT: {e}"));
         for ear in 0..2 {
@@ -398,6 +414,37 @@ mod tests {
         assert!((cos_to_left_ear([-1.0, 0.0, 0.0], 0.0) - 1.0).abs() < 1e-12);
         // Turned to face -x, that source is straight ahead.
         assert!(cos_to_left_ear([-1.0, 0.0, 0.0], PI / 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn tail_noise_bands_stay_in_their_octave() {
+        // The share of each band's energy outside its octave (between the geometric means of
+        // adjacent centres): the 1/3-octave crossovers leave about 6 %; masks spanning from
+        // one centre to the next (the old design) leave about 19 % outside.
+        let fs = 16000.0;
+        let n = TailNoise::new(16000, fs, 5).unwrap();
+        let edges = band_edges(fs);
+        let mut planner = RealFftPlanner::<f64>::new();
+        let fwd = planner.plan_fft_forward(n.len);
+        for b in 1..NUM_BANDS - 1 {
+            let mut x: Vec<f64> = n.band(0, b).iter().map(|&v| f64::from(v)).collect();
+            let mut spec = fwd.make_output_vec();
+            fwd.process(&mut x, &mut spec).unwrap();
+            let (mut inside, mut total) = (0.0, 0.0);
+            for (i, c) in spec.iter().enumerate() {
+                let f = i as f64 * fs / n.len as f64;
+                let e = c.norm_sqr();
+                total += e;
+                if f >= edges[b] && f <= edges[b + 1] {
+                    inside += e;
+                }
+            }
+            let outside = 1.0 - inside / total;
+            assert!(
+                outside < 0.12,
+                "band {b}: {outside:.3} of its energy outside its octave"
+            );
+        }
     }
 
     #[test]
