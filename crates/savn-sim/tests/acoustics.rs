@@ -641,3 +641,137 @@ fn an_opening_on_an_unsplit_wall_splits_it() {
     let again = Scene::from_json(&unsplit.to_json(), "again").unwrap();
     assert_eq!(again.walls, unsplit.walls);
 }
+
+// ------------------------------------------------------------------ furnished rooms
+
+/// T30 (s) of a per-band energy decay sampled every `bin` s: a line fitted to the Schroeder
+/// curve between -5 and -35 dB.
+fn band_t30(e: &[f64], bin: f64) -> Option<f64> {
+    let mut edc = e.to_vec();
+    for i in (0..edc.len().saturating_sub(1)).rev() {
+        edc[i] += edc[i + 1];
+    }
+    let total = *edc.first()?;
+    if total <= 0.0 {
+        return None;
+    }
+    let db: Vec<f64> = edc
+        .iter()
+        .map(|v| 10.0 * (v / total).max(1e-30).log10())
+        .collect();
+    let i0 = db.iter().position(|&d| d <= -5.0)?;
+    let i1 = db.iter().position(|&d| d <= -35.0)?;
+    if i1 <= i0 + 2 {
+        return None;
+    }
+    let n = (i1 - i0) as f64;
+    let (mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0);
+    for (i, &y) in db.iter().enumerate().take(i1).skip(i0) {
+        let x = i as f64 * bin;
+        sx += x;
+        sy += y;
+        sxx += x * x;
+        sxy += x * y;
+    }
+    Some(-60.0 / ((n * sxy - sx * sy) / (n * sxx - sx * sx)))
+}
+
+#[test]
+fn generated_rooms_reverberate_like_furnished_rooms() {
+    // T30 at 1 kHz of the engine's energy decay (discrete arrivals plus the ray-traced tail) for
+    // source-receiver pairs >= 1.5 m apart in one room, averaged per room; per room type the
+    // median must lie in the measured range of docs/acoustics.md: furnished dwelling rooms and
+    // offices 0.3-0.8 s, bathrooms about 1 s (0.6-1.4 s).
+    use std::collections::BTreeMap;
+    let cfg = AudioConfig {
+        rir_seconds: 2.5,
+        ..AudioConfig::default()
+    };
+    let band = 3;
+    let mut per: BTreeMap<&'static str, Vec<f64>> = BTreeMap::new();
+    let runs = [
+        (LayoutKind::Apartment, 0..5u64),
+        (LayoutKind::Office, 0..2),
+        (LayoutKind::Hotel, 0..2),
+    ];
+    for (kind, seeds) in runs {
+        for seed in seeds {
+            let scene = generate(kind, seed, "t30").unwrap();
+            let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
+            let n = graph.num_nodes() as u32;
+            let pos: Vec<[f64; 3]> = (0..n)
+                .map(|k| {
+                    let p = graph.position(k);
+                    [p[0], p[1], cfg.ear_height]
+                })
+                .collect();
+            let room_of = |p: [f64; 3]| scene.room_at([p[0], p[1]]).map(|r| &scene.rooms[r]);
+            let sa = SceneAcoustics::new(&scene, pos.clone());
+            let mut done = Vec::new();
+            for k in 0..n as usize {
+                let Some(room) = room_of(pos[k]) else {
+                    continue;
+                };
+                if done.contains(&room.name) {
+                    continue;
+                }
+                done.push(room.name.clone());
+                let src = Source::on_node(&graph, k as u32, 1.5, 0, 0).position;
+                let tr = SourceTrace::new(&sa, &cfg, src);
+                let mut t = Vec::new();
+                for j in 0..n as usize {
+                    let d = ((pos[j][0] - src[0]).powi(2) + (pos[j][1] - src[1]).powi(2)).sqrt();
+                    if d < 1.5 || room_of(pos[j]).map(|r| &r.name) != Some(&room.name) {
+                        continue;
+                    }
+                    let h = tr.hist.receiver(j);
+                    let mut e: Vec<f64> = (0..tr.hist.bins)
+                        .map(|i| f64::from(h[i * NUM_BANDS + band]))
+                        .collect();
+                    for a in tr.arrivals(&sa, pos[j]) {
+                        let i = (a.delay / tr.hist.bin_s) as usize;
+                        if i < e.len() {
+                            e[i] += a.gain[band] * a.gain[band];
+                        }
+                    }
+                    t.extend(band_t30(&e, tr.hist.bin_s));
+                    if t.len() == 4 {
+                        break;
+                    }
+                }
+                if !t.is_empty() {
+                    let name = match room.kind {
+                        RoomType::Bathroom => "bathroom",
+                        RoomType::Corridor | RoomType::Lobby => continue,
+                        RoomType::Office | RoomType::MeetingRoom => "office",
+                        _ => "dwelling",
+                    };
+                    per.entry(name)
+                        .or_default()
+                        .push(t.iter().sum::<f64>() / t.len() as f64);
+                }
+            }
+        }
+    }
+    let ranges = [
+        ("dwelling", 0.3, 0.8),
+        ("office", 0.3, 0.8),
+        ("bathroom", 0.6, 1.4),
+    ];
+    let mut report = Vec::new();
+    let mut ok = true;
+    for (name, lo, hi) in ranges {
+        let mut v = per.get(name).cloned().unwrap_or_default();
+        assert!(v.len() >= 2, "{name}: {} rooms measured", v.len());
+        v.sort_by(f64::total_cmp);
+        let med = v[v.len() / 2];
+        ok &= (lo..=hi).contains(&med);
+        report.push(format!(
+            "{name}: median {med:.2} s in [{lo}, {hi}]? ({} rooms, {:.2}-{:.2} s)",
+            v.len(),
+            v[0],
+            v[v.len() - 1]
+        ));
+    }
+    assert!(ok, "T30(1 kHz): {}", report.join("; "));
+}

@@ -530,11 +530,11 @@ fn furniture(kind: RoomType) -> &'static [Item] {
     match kind {
         RoomType::LivingRoom | RoomType::Lobby | RoomType::Room => {
             const T: &[Item] = &[
-                item("sofa", 2.0, 0.9, 0.85, "fabric", false, 0.95),
+                item("sofa", 2.0, 0.9, 0.85, "upholstery", false, 0.95),
                 item("tv_stand", 1.6, 0.45, 0.55, "wood", false, 0.8),
                 item("bookshelf", 1.0, 0.35, 2.0, "wood", false, 0.7),
                 item("coffee_table", 1.1, 0.6, 0.45, "wood", true, 0.8),
-                item("armchair", 0.85, 0.85, 0.9, "fabric", false, 0.5),
+                item("armchair", 0.85, 0.85, 0.9, "upholstery", false, 0.5),
             ];
             T
         }
@@ -548,7 +548,7 @@ fn furniture(kind: RoomType) -> &'static [Item] {
         }
         RoomType::Bedroom => {
             const T: &[Item] = &[
-                item("bed", 1.6, 2.0, 0.55, "fabric", false, 1.0),
+                item("bed", 1.6, 2.0, 0.55, "upholstery", false, 1.0),
                 item("wardrobe", 1.2, 0.6, 2.1, "wood", false, 0.9),
                 item("nightstand", 0.45, 0.4, 0.55, "wood", false, 0.6),
                 item("desk", 1.2, 0.6, 0.75, "wood", false, 0.4),
@@ -581,10 +581,10 @@ fn furniture(kind: RoomType) -> &'static [Item] {
         }
         RoomType::HotelRoom => {
             const T: &[Item] = &[
-                item("bed", 1.8, 2.0, 0.6, "fabric", false, 1.0),
+                item("bed", 1.8, 2.0, 0.6, "upholstery", false, 1.0),
                 item("desk", 1.2, 0.55, 0.75, "wood", false, 0.8),
                 item("wardrobe", 1.0, 0.6, 2.1, "wood", false, 0.8),
-                item("armchair", 0.8, 0.8, 0.9, "fabric", false, 0.5),
+                item("armchair", 0.8, 0.8, 0.9, "upholstery", false, 0.5),
             ];
             T
         }
@@ -598,17 +598,36 @@ fn furniture(kind: RoomType) -> &'static [Item] {
 fn floor_material(kind: RoomType, rng: &mut ChaCha8Rng) -> &'static str {
     match kind {
         RoomType::Kitchen | RoomType::Bathroom => "tile",
-        RoomType::Office | RoomType::MeetingRoom | RoomType::HotelRoom => "carpet",
-        RoomType::Corridor | RoomType::Lobby => "wood_floor",
+        RoomType::Office | RoomType::MeetingRoom => "carpet",
+        RoomType::HotelRoom | RoomType::Bedroom => "carpet_felt",
+        RoomType::Corridor | RoomType::Lobby => "wood_floor_rug",
         _ => {
             if rng.random_bool(0.5) {
-                "carpet"
+                "carpet_felt"
             } else {
-                "wood_floor"
+                "wood_floor_rug"
             }
         }
     }
 }
+
+/// Rooms of a dwelling with windows get curtains on their outer walls (a thin box against the
+/// wall, clear of the 0.25 m row of navigation nodes): living rooms, bedrooms, kitchens, hotel
+/// rooms, single rooms. Offices keep bare windows (their acoustic ceiling does the work).
+fn has_curtains(kind: RoomType) -> bool {
+    matches!(
+        kind,
+        RoomType::LivingRoom
+            | RoomType::Bedroom
+            | RoomType::Kitchen
+            | RoomType::HotelRoom
+            | RoomType::Room
+    )
+}
+
+/// Depth of a curtain box from its wall (metres): nodes 0.25 m from the wall keep more than
+/// the 0.2 m furniture clearance.
+const CURTAIN_DEPTH: f64 = 0.04;
 
 fn build_scene(
     plan: &Plan,
@@ -734,7 +753,7 @@ fn build_scene(
             floor_material: floors[owner].to_string(),
         });
     }
-    let boxes = place_furniture(plan, &openings, rng);
+    let boxes = place_furniture(plan, &openings, ceiling_height, rng);
     let ceiling = if kind == LayoutKind::Office {
         "acoustic_tile"
     } else {
@@ -753,12 +772,23 @@ fn build_scene(
     )
 }
 
-fn place_furniture(plan: &Plan, openings: &[Opening], rng: &mut ChaCha8Rng) -> Vec<FurnitureBox> {
+fn place_furniture(
+    plan: &Plan,
+    openings: &[Opening],
+    ceiling_height: f64,
+    rng: &mut ChaCha8Rng,
+) -> Vec<FurnitureBox> {
     let mut boxes: Vec<FurnitureBox> = Vec::new();
     for (kind, r) in &plan.rooms {
         let owner = plan.label[r.r0 * plan.cols + r.c0];
         let (lo, hi) = (pt(r.c0, r.r0), pt(r.c1, r.r1));
         let cells = r.area();
+        if has_curtains(*kind) {
+            boxes.extend(curtains(plan, r, ceiling_height, openings));
+        }
+        if *kind == RoomType::Bathroom {
+            boxes.extend(towel(r, openings));
+        }
         for it in furniture(*kind) {
             if !rng.random_bool(it.p) {
                 continue;
@@ -800,6 +830,90 @@ fn place_furniture(plan: &Plan, openings: &[Opening], rng: &mut ChaCha8Rng) -> V
         }
     }
     boxes
+}
+
+/// Curtains on the outer sides of room `r` (sides whose every cell borders the outside): one
+/// per side, centred, up to 2.4 m wide, from 0.1 m above the floor to 0.1 m below the ceiling.
+fn curtains(
+    plan: &Plan,
+    r: &CellRect,
+    ceiling_height: f64,
+    openings: &[Opening],
+) -> Vec<FurnitureBox> {
+    let (lo, hi) = (pt(r.c0, r.r0), pt(r.c1, r.r1));
+    let outside_row = |row: isize| (r.c0..r.c1).all(|c| plan.at(c as isize, row) < 0);
+    let outside_col = |col: isize| (r.r0..r.r1).all(|row| plan.at(col, row as isize) < 0);
+    let mut out = Vec::new();
+    let h = ceiling_height - 0.1;
+    let round = |v: f64| (v * 100.0).round() / 100.0;
+    let span = |a: f64, b: f64| {
+        let w = (b - a - 0.4).min(2.4);
+        let m = 0.5 * (a + b);
+        (w >= 0.8).then(|| (round(m - w / 2.0), round(m + w / 2.0)))
+    };
+    let d = CURTAIN_DEPTH;
+    if outside_row(r.r0 as isize - 1) {
+        if let Some((x0, x1)) = span(lo[0], hi[0]) {
+            out.push(([x0, lo[1]], [x1, lo[1] + d]));
+        }
+    }
+    if outside_row(r.r1 as isize) {
+        if let Some((x0, x1)) = span(lo[0], hi[0]) {
+            out.push(([x0, hi[1] - d], [x1, hi[1]]));
+        }
+    }
+    if outside_col(r.c0 as isize - 1) {
+        if let Some((y0, y1)) = span(lo[1], hi[1]) {
+            out.push(([lo[0], y0], [lo[0] + d, y1]));
+        }
+    }
+    if outside_col(r.c1 as isize) {
+        if let Some((y0, y1)) = span(lo[1], hi[1]) {
+            out.push(([hi[0] - d, y0], [hi[0], y1]));
+        }
+    }
+    out.into_iter()
+        .filter(|(min, max)| {
+            // Not across a door (outer walls have none today; kept for safety).
+            !openings
+                .iter()
+                .any(|o| geom::segment_rect_dist(o.a, o.b, *min, *max) < 0.05)
+        })
+        .map(|(min, max)| FurnitureBox {
+            label: "curtain".into(),
+            min,
+            max,
+            height: h,
+            material: "curtain".into(),
+        })
+        .collect()
+}
+
+/// Towels on a rail (cotton, as the curtains): 0.8 m wide, 4 cm deep, 1.6 m high, in the middle
+/// of the first side of the bathroom `r` (south, north, west, east) not taken by a door.
+fn towel(r: &CellRect, openings: &[Opening]) -> Option<FurnitureBox> {
+    let (lo, hi) = (pt(r.c0, r.r0), pt(r.c1, r.r1));
+    let (mx, my) = (0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]));
+    let (w, d) = (0.4, CURTAIN_DEPTH);
+    [
+        ([mx - w, lo[1]], [mx + w, lo[1] + d]),
+        ([mx - w, hi[1] - d], [mx + w, hi[1]]),
+        ([lo[0], my - w], [lo[0] + d, my + w]),
+        ([hi[0] - d, my - w], [hi[0], my + w]),
+    ]
+    .into_iter()
+    .find(|(min, max)| {
+        !openings
+            .iter()
+            .any(|o| geom::segment_rect_dist(o.a, o.b, *min, *max) < 0.05)
+    })
+    .map(|(min, max)| FurnitureBox {
+        label: "towel".into(),
+        min,
+        max,
+        height: 1.6,
+        material: "curtain".into(),
+    })
 }
 
 /// A candidate footprint for `it` in the room [lo, hi]: against a random wall, or near the centre.

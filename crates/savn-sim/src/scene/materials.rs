@@ -2,7 +2,13 @@
 //!
 //! Absorption and scattering are given per octave band (125 Hz ... 8 kHz, [`BANDS_HZ`]); the
 //! values of the built-in table are typical published coefficients (e.g. the tables collected
-//! in Vorländer, *Auralization*, App. A, and the pyroomacoustics material database).
+//! in Vorländer, *Auralization*, App. A, and the pyroomacoustics material database). The soft
+//! furnishings that make a furnished room sound furnished come from that table (Vorländer,
+//! *Auralization*, 2008, App. A, as in pyroomacoustics' `materials.json`; 8 kHz = 4 kHz where
+//! the table stops there): `upholstery` (empty chairs upholstered with cloth), `curtain` (cotton
+//! curtains 0.5 kg/m2 draped to 3/4 area, 130 mm from the wall), `carpet_felt` (carpet
+//! 1.35 kg/m2 on hair felt or foam rubber) and `wood_floor_rug` (a wood floor half covered by
+//! such a rug, area-weighted). See `docs/acoustics.md` for the calibration they serve.
 //! `transmission_db` is the wall's sound transmission loss, averaged over bands, used for
 //! sound passing through a wall.
 
@@ -176,6 +182,34 @@ pub fn builtin_materials() -> Vec<Material> {
             s_furn,
             10.0,
             [90, 110, 150],
+        ),
+        Material::new(
+            "upholstery",
+            [0.44, 0.60, 0.77, 0.89, 0.82, 0.70, 0.70],
+            s_furn,
+            10.0,
+            [95, 110, 145],
+        ),
+        Material::new(
+            "curtain",
+            [0.30, 0.45, 0.65, 0.56, 0.59, 0.71, 0.71],
+            s_furn,
+            5.0,
+            [150, 75, 80],
+        ),
+        Material::new(
+            "carpet_felt",
+            [0.08, 0.24, 0.57, 0.69, 0.71, 0.73, 0.73],
+            [0.10, 0.10, 0.15, 0.20, 0.25, 0.30, 0.30],
+            40.0,
+            [115, 95, 85],
+        ),
+        Material::new(
+            "wood_floor_rug",
+            [0.115, 0.175, 0.335, 0.38, 0.385, 0.40, 0.40],
+            s_smooth,
+            40.0,
+            [170, 125, 85],
         ),
         Material::new(
             "wood",
