@@ -102,9 +102,10 @@ pub const LEG_SHADOW_MAX: f64 = 0.5;
 pub const LEG_SHADOW_FADE: f64 = 0.25;
 /// Parametric tolerance excluding a segment's own end points from occlusion tests.
 const T_EPS: f64 = 1e-6;
-/// Distance (metres) within which a path vertex counts as lying on a panel: well above the
-/// rounding of reflection points, well below any geometric detail of a scene (1 mm).
-pub const ON_PANEL_EPS: f64 = 1e-6;
+/// Distance (metres) within which a path vertex counts as lying on a panel (0.1 mm): above the
+/// gap the open-segment tests leave at a leg's end (`T_EPS` times the leg's length, up to some
+/// 30 um), so no vertex slips between the two tests, and well below any detail of a scene.
+pub const ON_PANEL_EPS: f64 = 1e-4;
 
 impl Geometry {
     pub fn new(scene: &Scene) -> Geometry {
