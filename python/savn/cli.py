@@ -14,6 +14,8 @@ COMMAND_MODULES = [
     "savn.commands.data",
     "savn.commands.vision",
     "savn.commands.audio",
+    "savn.commands.train",
+    "savn.commands.results",
 ]
 
 GROUPS = {
