@@ -483,8 +483,8 @@ fn occluded_pairs_do_not_change_when_shifted_by_a_millimetre() {
         for s in (0..n).step_by((n as usize / 6).max(1)) {
             let src = Source::on_node(&graph, s, 1.5, 0, 0).position;
             let tr = SourceTrace::new(&sa, &cfg, src);
-            for k in 0..n as usize {
-                g.crossed_panels(src, nodes[k], &mut crossed);
+            for (k, &node) in nodes.iter().enumerate().take(n as usize) {
+                g.crossed_panels(src, node, &mut crossed);
                 if crossed.is_empty() {
                     continue;
                 }
@@ -725,16 +725,16 @@ fn generated_rooms_reverberate_like_furnished_rooms() {
                 let src = Source::on_node(&graph, k as u32, 1.5, 0, 0).position;
                 let tr = SourceTrace::new(&sa, &cfg, src);
                 let mut t = Vec::new();
-                for j in 0..n as usize {
-                    let d = ((pos[j][0] - src[0]).powi(2) + (pos[j][1] - src[1]).powi(2)).sqrt();
-                    if d < 1.5 || room_of(pos[j]).map(|r| &r.name) != Some(&room.name) {
+                for (j, &p) in pos.iter().enumerate().take(n as usize) {
+                    let d = ((p[0] - src[0]).powi(2) + (p[1] - src[1]).powi(2)).sqrt();
+                    if d < 1.5 || room_of(p).map(|r| &r.name) != Some(&room.name) {
                         continue;
                     }
                     let h = tr.hist.receiver(j);
                     let mut e: Vec<f64> = (0..tr.hist.bins)
                         .map(|i| f64::from(h[i * NUM_BANDS + band]))
                         .collect();
-                    for a in tr.arrivals(&sa, pos[j]) {
+                    for a in tr.arrivals(&sa, p) {
                         let i = (a.delay / tr.hist.bin_s) as usize;
                         if i < e.len() {
                             e[i] += a.gain[band] * a.gain[band];
