@@ -625,9 +625,13 @@ fn has_curtains(kind: RoomType) -> bool {
     )
 }
 
-/// Depth of a curtain box from its wall (metres): nodes 0.25 m from the wall keep more than
-/// the 0.2 m furniture clearance.
-const CURTAIN_DEPTH: f64 = 0.04;
+/// Depth of a curtain box (metres); with `HANG_GAP` it ends 0.04 m from its wall, so nodes
+/// 0.25 m from the wall keep more than the 0.2 m furniture clearance.
+const CURTAIN_DEPTH: f64 = 0.02;
+
+/// Gap between a wall and what hangs in front of it (curtains, towels): a curtain hangs clear of
+/// its wall, and a box face flush with a wall would be coplanar with it (ties in the renderer).
+const HANG_GAP: f64 = 0.02;
 
 fn build_scene(
     plan: &Plan,
@@ -851,25 +855,25 @@ fn curtains(
         let m = 0.5 * (a + b);
         (w >= 0.8).then(|| (round(m - w / 2.0), round(m + w / 2.0)))
     };
-    let d = CURTAIN_DEPTH;
+    let (g, d) = (HANG_GAP, HANG_GAP + CURTAIN_DEPTH);
     if outside_row(r.r0 as isize - 1) {
         if let Some((x0, x1)) = span(lo[0], hi[0]) {
-            out.push(([x0, lo[1]], [x1, lo[1] + d]));
+            out.push(([x0, lo[1] + g], [x1, lo[1] + d]));
         }
     }
     if outside_row(r.r1 as isize) {
         if let Some((x0, x1)) = span(lo[0], hi[0]) {
-            out.push(([x0, hi[1] - d], [x1, hi[1]]));
+            out.push(([x0, hi[1] - d], [x1, hi[1] - g]));
         }
     }
     if outside_col(r.c0 as isize - 1) {
         if let Some((y0, y1)) = span(lo[1], hi[1]) {
-            out.push(([lo[0], y0], [lo[0] + d, y1]));
+            out.push(([lo[0] + g, y0], [lo[0] + d, y1]));
         }
     }
     if outside_col(r.c1 as isize) {
         if let Some((y0, y1)) = span(lo[1], hi[1]) {
-            out.push(([hi[0] - d, y0], [hi[0], y1]));
+            out.push(([hi[0] - d, y0], [hi[0] - g, y1]));
         }
     }
     out.into_iter()
@@ -889,17 +893,17 @@ fn curtains(
         .collect()
 }
 
-/// Towels on a rail (cotton, as the curtains): 0.8 m wide, 4 cm deep, 1.6 m high, in the middle
+/// Towels on a rail (cotton, as the curtains): 0.8 m wide, 2 cm deep (2 cm off the wall), 1.6 m high, in the middle
 /// of the first side of the bathroom `r` (south, north, west, east) not taken by a door.
 fn towel(r: &CellRect, openings: &[Opening]) -> Option<FurnitureBox> {
     let (lo, hi) = (pt(r.c0, r.r0), pt(r.c1, r.r1));
     let (mx, my) = (0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]));
-    let (w, d) = (0.4, CURTAIN_DEPTH);
+    let (w, g, d) = (0.4, HANG_GAP, HANG_GAP + CURTAIN_DEPTH);
     [
-        ([mx - w, lo[1]], [mx + w, lo[1] + d]),
-        ([mx - w, hi[1] - d], [mx + w, hi[1]]),
-        ([lo[0], my - w], [lo[0] + d, my + w]),
-        ([hi[0] - d, my - w], [hi[0], my + w]),
+        ([mx - w, lo[1] + g], [mx + w, lo[1] + d]),
+        ([mx - w, hi[1] - d], [mx + w, hi[1] - g]),
+        ([lo[0] + g, my - w], [lo[0] + d, my + w]),
+        ([hi[0] - d, my - w], [hi[0] - g, my + w]),
     ]
     .into_iter()
     .find(|(min, max)| {
