@@ -356,6 +356,14 @@ def test_viz_field_and_listen_write_files(tmp_path):
     audio, fs = soundfile.read(wav)
     assert fs == FS and audio.shape == (3 * FS, 2)
     assert np.abs(audio).max() > 0.1
-    # The two ears differ (binaural), but are the same sound.
-    c = np.corrcoef(audio[:, 0], audio[:, 1])[0, 1]
-    assert 0.1 < c < 0.999
+    # The two ears differ (binaural), but are the same sound: correlated once aligned within
+    # the largest interaural delay (+-1 ms; the head is ~0.66 ms wide), not identical.
+    left, right = audio[:, 0], audio[:, 1]
+    lag = int(0.001 * FS)
+    best = max(
+        np.corrcoef(
+            left[max(k, 0) : len(left) + min(k, 0)], right[max(-k, 0) : len(right) + min(-k, 0)]
+        )[0, 1]
+        for k in range(-lag, lag + 1)
+    )
+    assert 0.1 < best and np.corrcoef(left, right)[0, 1] < 0.999

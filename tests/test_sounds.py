@@ -10,6 +10,7 @@ import importlib.util
 import io
 import os
 import shutil
+import subprocess
 import threading
 import zipfile
 from pathlib import Path
@@ -28,6 +29,18 @@ def _data_root() -> Path | None:
     if os.environ.get("SAVN_ESC50_DIR"):
         cands.append(Path(os.environ["SAVN_ESC50_DIR"]))
     cands.append(REPO / ".." / "shared" / "data")
+    # A clone of a local checkout (CI clones main into a new folder): beside its origin.
+    try:
+        origin = subprocess.run(
+            ["git", "-C", str(REPO), "config", "--get", "remote.origin.url"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        origin = ""
+    if origin and Path(origin).is_dir():
+        cands.append(Path(origin) / ".." / "shared" / "data")
     for c in cands:
         if (c / "esc50-16k" / "meta.csv").is_file() and (c / "esc50" / "meta.csv").is_file():
             return c.resolve()
