@@ -9,15 +9,14 @@ episodes that belong to it, so nothing is played twice whatever N is.
 
 from __future__ import annotations
 
-import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from savn.config import Config, env_value, load_config
+from savn.fileio import write_jsonl
 
 
 def obs_to_torch(obs: dict, info: dict, keys, device: torch.device) -> dict:
@@ -156,22 +155,5 @@ def evaluate(
     bar.close()
     rows.sort(key=lambda r: r["episode_id"])
     if jsonl is not None:
-        _write_lines(Path(jsonl), rows)
+        write_jsonl(jsonl, rows)
     return _summary(rows)
-
-
-def _write_lines(path: Path, rows: list[dict]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w") as f:
-        for r in rows:
-            f.write(json.dumps(r) + "\n")
-    os.replace(tmp, path)
-
-
-def write_json(path, obj) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=2) + "\n")
-    os.replace(tmp, path)

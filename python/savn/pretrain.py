@@ -15,8 +15,6 @@ constant mask c* = <m, t> / <m, m> fitted on train.
 
 from __future__ import annotations
 
-import json
-import os
 import time
 from pathlib import Path
 
@@ -24,6 +22,7 @@ import numpy as np
 import torch
 
 from savn.config import Config, load_config
+from savn.fileio import write_json
 
 EPISODE_SAMPLES = 8
 COLLECT_ENVS = 32
@@ -190,9 +189,7 @@ def pretrain_extractor(cfg: Config, out_dir, device, progress: bool = True) -> d
         "train_seconds": time.perf_counter() - t0 - t_data,
         "history": history,
     }
-    tmp = out / f".summary.json.tmp-{os.getpid()}"
-    tmp.write_text(json.dumps(summary, indent=2) + "\n")
-    os.replace(tmp, out / "summary.json")
+    write_json(out / "summary.json", summary)
     from savn.viz.extractor import plot_examples
 
     plot_examples(best_model, val, bank.classes, out / "examples.png")

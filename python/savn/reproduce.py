@@ -28,6 +28,7 @@ from pathlib import Path
 
 from savn import ConfigError
 from savn.config import load_config
+from savn.fileio import write_text_atomic
 
 DEFAULT_AGENTS = (
     "random-perfect-stop",
@@ -134,7 +135,7 @@ class Reproduction:
         return jobs
 
     def run(self) -> dict:
-        from savn.evaluate import write_json
+        from savn.fileio import write_json
 
         self.out.mkdir(parents=True, exist_ok=True)
         plan = {
@@ -187,7 +188,7 @@ class Reproduction:
         return True
 
     def _train(self, setting, agent, seed) -> bool:
-        from savn.evaluate import write_json
+        from savn.fileio import write_json
         from savn.train import Trainer
 
         rd = self.run_dir(setting, agent, seed)
@@ -219,7 +220,7 @@ class Reproduction:
 
     def _eval(self, setting, agent, seed) -> bool:
         from savn.commands.train import SETTINGS
-        from savn.evaluate import write_json
+        from savn.fileio import write_json
         from savn.models import BASELINES
         from savn.train import agent_from_checkpoint, resolve_device
         from savn.trajectories import evaluate_recorded
@@ -291,8 +292,8 @@ class Reproduction:
             raise table.TableError(f"{self.out}: no evaluation finished; nothing to tabulate")
         agg = table.aggregate(sums)
         md = table.markdown(agg, paper=True)
-        table.write_atomic(self.out / "table.md", md)
-        table.write_atomic(self.out / "table.csv", table.csv_text(agg, paper=True))
+        write_text_atomic(self.out / "table.md", md)
+        write_text_atomic(self.out / "table.csv", table.csv_text(agg, paper=True))
         bd = table.breakdown_markdown(table.breakdown(sums))
-        table.write_atomic(self.out / "breakdown.md", bd)
+        write_text_atomic(self.out / "breakdown.md", bd)
         return {"table": md, "breakdown": bd, "summaries": len(sums), "log": self.log}

@@ -15,7 +15,6 @@ import csv
 import io
 import json
 import math
-import os
 from pathlib import Path
 
 METRICS = (("spl", "SPL"), ("success", "SR"), ("sna", "SNA"))
@@ -307,12 +306,3 @@ def breakdown_markdown(rows: list[dict]) -> str:
             f"{r['SPL']:.1f} | {r['SR']:.1f} | {r['SNA']:.1f} |"
         )
     return "\n".join(lines) + "\n"
-
-
-def write_atomic(path, text: str) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return path

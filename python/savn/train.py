@@ -24,8 +24,9 @@ import numpy as np
 import torch
 
 from savn import ConfigError
-from savn.config import Config, load_config
+from savn.config import Config, env_value, load_config
 from savn.evaluate import AgentRunner, eval_env, evaluate, obs_to_torch
+from savn.fileio import write_text_atomic
 from savn.models import LEARNED, build_agent, check_agent, required_sensors
 from savn.rl.checkpoint import CheckpointError, load_checkpoint, save_atomic
 from savn.rl.ppo import PPO
@@ -91,11 +92,7 @@ def prepare_config(cfg: Config, agent: str | None = None) -> Config:
         d["model"]["agent"] = agent
     check_agent(d["model"]["agent"])
     cfg = load_config(d)
-    sensors = list(cfg.env.get("sensors") or load_config({}).env.get("sensors") or [])
-    if not sensors:
-        from savn.config import default_env
-
-        sensors = list(default_env()["sensors"])
+    sensors = list(env_value(cfg, "sensors"))
     for s in required_sensors(cfg.model.agent, cfg.model):
         if s not in sensors:
             sensors.append(s)
@@ -217,7 +214,7 @@ class Trainer:
             self._restore(state)
         else:
             self.run_dir.mkdir(parents=True, exist_ok=True)
-            _write_text(self.run_dir / "config.yaml", cfg.to_yaml())
+            write_text_atomic(self.run_dir / "config.yaml", cfg.to_yaml())
             self.obs, self.info = self.env.reset(seed=cfg.train.seed)
             self.hidden = self.agent.initial_state(n, self.device)
             self.prev_done = np.zeros(n, dtype=bool)
@@ -519,12 +516,6 @@ class Trainer:
         if s["spl"] > self.best_spl:
             self.best_spl = s["spl"]
             save_atomic(self.run_dir / "ckpt" / "best.pt", {**self._policy_payload(), "val": s})
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 __all__ = ["AgentRunner", "Trainer", "agent_from_checkpoint", "prepare_config"]

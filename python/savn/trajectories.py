@@ -146,7 +146,8 @@ def evaluate_recorded(
 ) -> dict:
     """`evaluate` on the (config, split, episodes, seed) evaluation set, with each JSONL row
     extended by `actions`, `start` and `same_room`. Returns the summary plus `dataset`."""
-    from savn.evaluate import _write_lines, eval_dataset, eval_env, evaluate
+    from savn.evaluate import eval_dataset, eval_env, evaluate
+    from savn.fileio import write_jsonl
 
     path = eval_dataset(cfg, split, episodes, seed, data_dir)
     env = eval_env(cfg, split, episodes, seed, num_envs, data_dir)
@@ -175,7 +176,7 @@ def evaluate_recorded(
         r["actions"] = "".join(map(str, a))
         r["start"] = ep["start"]
         r["same_room"] = bool(same_room(scenes[ep["scene_id"]], ep, sj[ep["scene_id"]]))
-    _write_lines(jsonl, rows)
+    write_jsonl(jsonl, rows)
     summary["dataset"] = str(path)
     summary["env"] = cfg.env
     return summary

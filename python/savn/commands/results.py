@@ -152,6 +152,7 @@ def cmd_reproduce(args) -> int:
 
 def cmd_table(args) -> int:
     from savn import table
+    from savn.fileio import write_text_atomic
 
     sums = table.collect(args.paths)
     agg = table.aggregate(sums)
@@ -159,12 +160,12 @@ def cmd_table(args) -> int:
     if args.breakdown:
         md += "\n" + table.breakdown_markdown(table.breakdown(sums))
     if args.out:
-        table.write_atomic(args.out, md)
+        write_text_atomic(args.out, md)
         print(f"wrote {args.out}")
     else:
         print(md, end="")
     if args.csv:
-        table.write_atomic(args.csv, table.csv_text(agg, paper=args.paper))
+        write_text_atomic(args.csv, table.csv_text(agg, paper=args.paper))
         print(f"wrote {args.csv}")
     return 0
 

@@ -203,7 +203,8 @@ def eval_config(args):
 
 
 def cmd_eval(args) -> int:
-    from savn.evaluate import eval_env, evaluate, write_json
+    from savn.evaluate import eval_env, evaluate
+    from savn.fileio import write_json
 
     cfg, agent, device = eval_config(args)
     split = args.split or cfg.eval.split

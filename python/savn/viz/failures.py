@@ -147,7 +147,7 @@ def plot_failures(run_path, out, json_out=None) -> dict:
         "examples": chosen,
     }
     if json_out:
-        from savn.evaluate import write_json
+        from savn.fileio import write_json
 
         write_json(json_out, res)
     return res

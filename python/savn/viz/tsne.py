@@ -95,7 +95,8 @@ def plot_tsne(
     from sklearn.manifold import TSNE
 
     from savn.config import load_config
-    from savn.evaluate import eval_env, write_json
+    from savn.evaluate import eval_env
+    from savn.fileio import write_json
     from savn.sounds import CLASSES
     from savn.train import agent_from_checkpoint, resolve_device
     from savn.viz.trajectory import save
