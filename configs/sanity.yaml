@@ -10,11 +10,15 @@ env:
   seed: 0
 sounds: {bank: synth, split: heard}
 model: {agent: avnav-label, visual: []}
+# SoundSpaces' entropy bonus (0.2) kept the three moves near uniform for 388 k frames (RESULTS.md);
+# the supervised Stop head removes the collapse it guarded against, so the sanity run uses
+# habitat's PointNav value.
+ppo: {entropy_coef: 0.02}
 train:
   frames: 720000
   num_envs: 8          # 1200 frames per update (SoundSpaces' Replica runs: 5 envs, 750)
   eval_every: 50
   eval_episodes: 100
   checkpoint_every: 5
-  max_minutes: 50
+  max_minutes: 55
 eval: {episodes: 500, split: val}

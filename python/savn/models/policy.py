@@ -40,10 +40,14 @@ class PolicyOutput:
     stop_logit: torch.Tensor | None = None
 
 
-def label_plane(target_class: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    """The target class id as one constant channel shaped like `like`'s first channel."""
+def label_plane(target_class: torch.Tensor, like: torch.Tensor, num_classes: int) -> torch.Tensor:
+    """The target class as one constant channel shaped like `like`'s first channel, with the
+    value (id + 1) / num_classes in (0, 1]: the scale of the log1p spectrogram it rides with.
+    (The raw id, up to 9 beside spectrogram values of mean 0.3, gave every audio feature a
+    class-dependent offset 15x its audio-driven variation at initialisation.)"""
     b, _, h, w = like.shape
-    return target_class.to(like.dtype).view(b, 1, 1, 1).expand(b, 1, h, w)
+    value = (target_class.to(like.dtype) + 1.0) / float(num_classes)
+    return value.view(b, 1, 1, 1).expand(b, 1, h, w)
 
 
 def absent_mask(classes_present: torch.Tensor, block: int) -> torch.Tensor:
@@ -216,7 +220,7 @@ class AVNavLabel(RecurrentPolicy):
 
     def audio_input(self, obs):
         a = obs[self.audio_key]
-        return torch.cat([a, label_plane(obs["target_class"], a)], dim=1)
+        return torch.cat([a, label_plane(obs["target_class"], a, self.num_classes)], dim=1)
 
 
 class OracleAudio(AVNavLabel):

@@ -16,6 +16,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from savn.models.policy import label_plane
+
 
 class UNetExtractor(nn.Module):
     def __init__(self, num_classes: int, base: int = 32, depth: int = 3, mask_max: float = 4.0):
@@ -64,7 +66,7 @@ class UNetExtractor(nn.Module):
         b, _, f, t = mixture.shape
         m = 2**self.depth
         pf, pt = (-f) % m, (-t) % m
-        label = target_class.to(mixture.dtype).view(b, 1, 1, 1).expand(b, 1, f, t)
+        label = label_plane(target_class, mixture, self.num_classes)
         x = F.pad(torch.cat([mixture, label], dim=1), (0, pt, 0, pf))
         skips = []
         for layer in self.down:
