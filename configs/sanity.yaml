@@ -9,7 +9,14 @@ env:
   max_steps: 500
   seed: 0
 sounds: {bank: synth, split: heard}
-model: {agent: avnav-label, visual: []}
+model: {agent: avnav-label, visual: [], goal_coef: 0.25}
+# SoundSpaces' entropy bonus (0.2) kept the three moves near uniform for 388 k frames, and with
+# 0.02 nothing was learned in 314 k frames either (RESULTS.md): the per-step audio cue is weak
+# (a forward step changes the level by +-0.5 dB against 1.8 dB of clip-to-clip variation). The
+# privileged goal head (model.goal_coef, training only, docs/training.md) teaches the recurrent
+# state where the target is; the supervised Stop head removes the collapse the large entropy
+# bonus guarded against, so the sanity run uses habitat's PointNav value.
+ppo: {entropy_coef: 0.02}
 # SoundSpaces' entropy bonus (0.2) kept the three moves near uniform for 388 k frames (RESULTS.md);
 # the supervised Stop head removes the collapse it guarded against, so the sanity run uses
 # habitat's PointNav value.

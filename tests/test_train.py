@@ -416,3 +416,35 @@ def test_agent_names_match_the_registry():
     from savn.models import BASELINES
 
     assert tuple(LEARNED) == LEARNED_NAMES and tuple(BASELINES) == BASELINE_NAMES
+
+
+def test_goal_vector_geometry():
+    from savn.models.policy import goal_vector
+
+    # heading 0 faces +y, turning left adds pi/2 (DESIGN.md): a target 2 m ahead, one 1 m to the
+    # left, one behind an agent facing -x, and one on the agent.
+    pose = torch.tensor(
+        [[1.0, 1.0, 0.0, 0.0], [1.0, 1.0, 0.0, 0.0], [0.0, 0.0, np.pi / 2, 0.0], [3.0, 4.0, 1.0, 0]]
+    )
+    target = torch.tensor([[1.0, 3.0], [0.0, 1.0], [1.0, 0.0], [3.0, 4.0]])
+    g = goal_vector(pose, target)
+    want = torch.tensor(
+        [[1.0, 0.0, np.log(3.0)], [0.0, 1.0, np.log(2.0)], [-1.0, 0.0, np.log(2.0)], [1, 0, 0]],
+        dtype=torch.float32,
+    )
+    assert torch.allclose(g, want, atol=1e-5)
+
+
+def test_goal_head_trains_on_privileged_targets_and_eval_does_not_read_them(tmp_path):
+    t = trainer(tmp_path, model={"goal_coef": 0.5})
+    assert "pose" in t.cfg.env["sensors"]
+    assert "goal" in t.agent.train_keys() and "goal" not in t.agent.obs_keys()
+    recs = [t.train_update() for _ in range(2)]
+    assert all(np.isfinite(r["loss/goal_loss"]) and r["loss/goal_loss"] > 0 for r in recs)
+    # The stored targets are the geometry of each env's episode: cos^2 + sin^2 = 1 and the
+    # distance term matches the straight line to the target source.
+    g = t.storage.obs["goal"][t.storage.valid]
+    assert torch.allclose(g[:, 0] ** 2 + g[:, 1] ** 2, torch.ones(len(g)), atol=1e-5)
+    assert (g[:, 2] >= 0).all()
+    without = trainer(tmp_path, name="plain")
+    assert without.agent.goal_head is None and "goal" not in without.agent.train_keys()

@@ -69,6 +69,12 @@ class ModelConfig:
     # 4-way softmax trained by PPO (plus the stop loss on its P(Stop) when ppo.stop_coef > 0).
     # See docs/training.md for why.
     stop_head: str = "supervised"
+    # Weight of a training-time auxiliary loss (0 = off): a linear head on the actor's input
+    # predicts the target's egocentric direction (cos, sin) and log(1 + distance), MSE against
+    # the privileged ground truth (the target source's position and the agent's pose). Like the
+    # stop loss, it shapes what the recurrent state encodes and is never read at evaluation,
+    # where the agent acts on its sensors alone. See docs/training.md.
+    goal_coef: float = 0.0
     # Extractor agent: the pre-trained U-Net (`savn pretrain-extractor`), frozen.
     extractor_checkpoint: str | None = None
 
@@ -303,6 +309,7 @@ def validate(cfg: Config) -> None:
         "ppo.entropy_coef",
         "ppo.stop_coef",
         "model.alpha",
+        "model.goal_coef",
         "train.max_minutes",
     ):
         v = _get(cfg, key)

@@ -24,7 +24,7 @@ def obs_to_torch(obs: dict, info: dict, keys, device: torch.device) -> dict:
     as tensors on `device`: zero-copy on the CPU; pinned, non-blocking copies on CUDA."""
     out = {}
     for k in keys:
-        src = info[k] if k in ("classes_present", "on_target", "is_first") else obs[k]
+        src = info[k] if k in ("classes_present", "on_target", "is_first", "goal") else obs[k]
         t = torch.from_numpy(np.ascontiguousarray(src))
         if device.type == "cuda":
             t = t.pin_memory().to(device, non_blocking=True)

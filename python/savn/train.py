@@ -28,6 +28,7 @@ from savn.config import Config, env_value, load_config
 from savn.evaluate import AgentRunner, eval_env, evaluate, obs_to_torch
 from savn.fileio import write_text_atomic
 from savn.models import LEARNED, build_agent, check_agent, required_sensors
+from savn.models.policy import GOAL_DIM, goal_vector
 from savn.rl.checkpoint import CheckpointError, load_checkpoint, save_atomic
 from savn.rl.ppo import PPO
 from savn.rl.storage import RolloutStorage
@@ -193,8 +194,10 @@ class Trainer:
         self.total_updates = math.ceil(cfg.train.frames / self.frames_per_update)
         self.ppo = PPO(self.agent, cfg.ppo, self.total_updates)
         specs = {}
-        for k in self.agent.obs_keys():
-            if k == "classes_present":
+        for k in self.agent.train_keys():
+            if k == "goal":
+                specs[k] = ((GOAL_DIM,), torch.float32)
+            elif k == "classes_present":
                 specs[k] = ((len(self.env.classes),), torch.float32)
             elif k == "target_class":
                 specs[k] = ((), torch.long)
@@ -315,13 +318,15 @@ class Trainer:
     # ---------- one update ----------
     def collect(self) -> dict:
         agent, st, n = self.agent, self.storage, self.num_envs
-        keys = agent.obs_keys()
+        keys = agent.train_keys()
         env_s = learn_s = 0.0
         st.h0.copy_(self.hidden)
         finished, stops, steps_valid = [], 0, 0
         agent.eval()
         for t in range(st.steps):
             t0 = time.perf_counter()
+            if "goal" in keys:
+                self.info["goal"] = self._goal_targets()
             x = obs_to_torch(self.obs, self.info, keys, self.device)
             first = torch.from_numpy(np.asarray(self.info["is_first"], dtype=bool)).to(self.device)
             valid = ~self.prev_done
@@ -372,6 +377,8 @@ class Trainer:
             env_s += t2 - t1
             learn_s += t1 - t0
         t0 = time.perf_counter()
+        if "goal" in keys:
+            self.info["goal"] = self._goal_targets()
         with torch.inference_mode():
             x = obs_to_torch(self.obs, self.info, keys, self.device)
             first = torch.from_numpy(np.asarray(self.info["is_first"], dtype=bool)).to(self.device)
@@ -385,6 +392,19 @@ class Trainer:
             "act_s": learn_s,
             "stop_frac": stops / max(steps_valid, 1),
         }
+
+    def _goal_targets(self) -> np.ndarray:
+        """The privileged goal-head targets [N, 3] for the current observations: the target
+        source of each env's episode (read when an episode starts) against its `pose`."""
+        first = np.asarray(self.info["is_first"], dtype=bool)
+        if getattr(self, "_target_xy", None) is None:
+            self._target_xy = np.zeros((self.num_envs, 2), dtype=np.float32)
+            first = np.ones(self.num_envs, dtype=bool)
+        for i in np.flatnonzero(first):
+            ep = self.env.episode(int(i))
+            self._target_xy[i] = ep["sources"][ep["target"]]["position"][:2]
+        pose = torch.from_numpy(np.asarray(self.obs["pose"], dtype=np.float32))
+        return goal_vector(pose, torch.from_numpy(self._target_xy)).numpy()
 
     def train_update(self) -> dict:
         t0 = time.perf_counter()

@@ -49,7 +49,8 @@ def required_sensors(name: str, model_cfg) -> list[str]:
     if name in BASELINES:
         return []
     audio = LEARNED[name].audio_key
-    return [*model_cfg.visual, audio]
+    goal = ["pose"] if getattr(model_cfg, "goal_coef", 0.0) > 0 else []
+    return [*model_cfg.visual, audio, *goal]
 
 
 def build_agent(

@@ -40,6 +40,25 @@ class PolicyOutput:
     stop_logit: torch.Tensor | None = None
 
 
+GOAL_DIM = 3
+
+
+def goal_vector(pose: torch.Tensor, target_xy: torch.Tensor) -> torch.Tensor:
+    """The auxiliary goal target: (cos, sin) of the target's bearing from the agent's facing
+    direction (positive to the left) and log(1 + distance in metres). `pose` [B, >=3] is the
+    `pose` sensor (x, y, heading; heading 0 faces +y, turning left adds pi/2), `target_xy`
+    [B, 2] the target source's position."""
+    d = target_xy.to(pose.dtype) - pose[:, :2]
+    th = pose[:, 2]
+    fwd = -torch.sin(th) * d[:, 0] + torch.cos(th) * d[:, 1]
+    left = -torch.cos(th) * d[:, 0] - torch.sin(th) * d[:, 1]
+    dist = torch.sqrt(fwd * fwd + left * left)
+    safe = dist.clamp(min=1e-6)
+    cos = torch.where(dist > 1e-6, fwd / safe, torch.ones_like(dist))
+    sin = torch.where(dist > 1e-6, left / safe, torch.zeros_like(dist))
+    return torch.stack([cos, sin, torch.log1p(dist)], dim=1)
+
+
 def label_plane(target_class: torch.Tensor, like: torch.Tensor, num_classes: int) -> torch.Tensor:
     """The target class as one constant channel shaped like `like`'s first channel, with the
     value (id + 1) / num_classes in (0, 1]: the scale of the log1p spectrogram it rides with.
@@ -119,6 +138,8 @@ class RecurrentPolicy(nn.Module):
         self.critic = nn.Linear(head, 1)
         nn.init.orthogonal_(self.critic.weight)
         nn.init.zeros_(self.critic.bias)
+        self.goal_coef = float(getattr(model_cfg, "goal_coef", 0.0))
+        self.goal_head = nn.Linear(head, GOAL_DIM) if self.goal_coef > 0 else None
 
     # --- sizes (overridden by agents) ---
     def audio_out_dim(self) -> int:
@@ -151,6 +172,14 @@ class RecurrentPolicy(nn.Module):
     def obs_keys(self) -> list[str]:
         """Observation entries this agent reads (kept in rollout storage)."""
         return [*self.visual_keys, self.audio_key, "target_class", "classes_present"]
+
+    def train_keys(self) -> list[str]:
+        """Entries kept in rollout storage: `obs_keys` plus the privileged training targets."""
+        return [*self.obs_keys(), *(["goal"] if self.goal_head is not None else [])]
+
+    def goal_loss(self, out: PolicyOutput, goal: torch.Tensor) -> torch.Tensor:
+        """Per-sample MSE of the auxiliary goal head against `goal` [B, 3] (`goal_vector`)."""
+        return (self.goal_head(out.extras["head"]).float() - goal).pow(2).sum(dim=1)
 
     def initial_state(self, num_envs: int, device) -> torch.Tensor:
         return torch.zeros(num_envs, self.hidden_size, device=device)
@@ -198,6 +227,7 @@ class RecurrentPolicy(nn.Module):
         out = out.reshape(t_len * n, -1)
         extras["gru"] = out
         z = self.head_input(out, obs, extras)
+        extras["head"] = z
         raw = self.actor(z).float()
         value = self.critic(z).squeeze(-1)
         if not self.supervised_stop:

@@ -57,6 +57,10 @@ class PPO:
             stop_loss = masked_mean(stop_loss_of(out, mb["on_target"]), w)
             loss = loss + cfg.stop_coef * stop_loss
             terms["stop_loss"] = stop_loss
+        if getattr(self.policy, "goal_head", None) is not None:
+            goal_loss = masked_mean(self.policy.goal_loss(out, mb["obs"]["goal"]), w)
+            loss = loss + self.policy.goal_coef * goal_loss
+            terms["goal_loss"] = goal_loss
         for name, term in self.policy.aux_losses(out, mb["obs"], mb["valid"]).items():
             loss = loss + term
             terms[name] = term
