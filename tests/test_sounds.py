@@ -430,6 +430,117 @@ def test_failed_preparation_keeps_the_old_bank(tmp_path):
         first.save(tmp_path / "mine")
 
 
+def _dead_pid() -> int:
+    p = subprocess.Popen(["true"])
+    p.wait()
+    return p.pid
+
+
+def test_save_refuses_a_bank_folder_with_user_files_unless_forced(tmp_path, synth):
+    out = tmp_path / "bank"
+    synth.save(out)
+    (out / "my_notes.txt").write_text("keep me")
+    with pytest.raises(savn.SavnError, match=r"my_notes.txt.*refusing"):
+        synth.save(out)
+    assert (out / "my_notes.txt").read_text() == "keep me"
+    src = _fake_esc50(tmp_path / "src", n_per_class=1, sr=16000, seconds=1.5)
+    with pytest.raises(savn.SavnError, match="my_notes.txt"):  # refused before any work
+        sounds.prepare_esc50(src, out, progress=False)
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "bank.json").write_text('{"format": "something-else"}')
+    with pytest.raises(savn.SavnError, match="not a savn sound bank"):
+        synth.save(tmp_path / "other")
+    synth.save(out, force=True)
+    assert sorted(p.name for p in out.iterdir()) == sorted(sounds.bank.BANK_FILES)
+    assert rc_of(["data", "synth", "--out", str(tmp_path / "other"), "--per-class", "3"]) == 1
+    cmd = ["data", "synth", "--out", str(tmp_path / "other"), "--per-class", "3", "--force"]
+    assert rc_of(cmd) == 0
+    assert len(sounds.load_bank(tmp_path / "other")) == 30
+
+
+def rc_of(argv) -> int:
+    return cli.main(argv)
+
+
+def test_save_replaces_by_exchange_and_never_leaves_out_missing(tmp_path, synth, monkeypatch):
+    out = tmp_path / "bank"
+    small = sounds.synth_bank(seed=1, per_class=3)
+    small.save(out)
+    synth.save(out)  # exchange path: new bank in place, nothing left beside it
+    assert len(sounds.load_bank(out)) == len(synth)
+    assert [p.name for p in tmp_path.iterdir()] == ["bank"]
+
+    # Without RENAME_EXCHANGE: an interrupt right after the old bank was moved aside must
+    # put it back (before: `out` missing, the old bank hidden in .bank.old-PID).
+    monkeypatch.setattr(sounds.bank, "_exchange", lambda a, b: False)
+    real_rename = os.rename
+    calls = []
+
+    def rename(a, b):
+        calls.append((Path(a).name, Path(b).name))
+        if len(calls) == 2:  # the new bank's rename into place
+            raise KeyboardInterrupt
+        real_rename(a, b)
+
+    monkeypatch.setattr(sounds.bank.os, "rename", rename)
+    with pytest.raises(KeyboardInterrupt):
+        small.save(out)
+    monkeypatch.setattr(sounds.bank.os, "rename", real_rename)
+    assert len(sounds.load_bank(out)) == len(synth)  # the old bank, intact
+    assert [p.name for p in tmp_path.iterdir()] == ["bank"]
+    small.save(out)  # the fallback path itself works
+    assert len(sounds.load_bank(out)) == len(small)
+
+
+def test_save_cleans_what_killed_runs_left(tmp_path, synth):
+    out = tmp_path / "bank"
+    dead = _dead_pid()
+    # A save killed mid-swap: the old bank aside, `out` missing, a half-written temp folder.
+    synth.save(tmp_path / f".bank.old-{dead}")
+    (tmp_path / f".bank.tmp-{dead}-abc123").mkdir()
+    (tmp_path / f".bank.tmp-{dead}-abc123" / "bank.npz").write_bytes(b"x" * 1000)
+    alive = tmp_path / f".bank.tmp-{os.getpid()}-live"  # a save in progress: left alone
+    alive.mkdir()
+    done = sounds.clean_stale(out)
+    assert len(done) == 2
+    assert len(sounds.load_bank(out)) == len(synth)  # restored from .old
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["bank", alive.name])
+    (tmp_path / f".bank.tmp-{dead}-zzz").mkdir()
+    sounds.synth_bank(seed=1, per_class=3).save(out)  # save cleans first
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["bank", alive.name])
+
+
+def test_corrupt_source_samples_are_errors_naming_the_file(tmp_path):
+    src = _fake_esc50(tmp_path / "src", n_per_class=1, sr=16000, seconds=1.5)
+    bad = src / "audio" / "1-1020-A-2.wav"
+    x = 0.1 * np.ones(24000)
+    x[5000] = np.nan
+    sf.write(bad, x, 16000, subtype="FLOAT")
+    with pytest.raises(savn.AudioError, match=r"1-1020-A-2.wav: sample 5000 .*nan.*finite"):
+        sounds.prepare_esc50(src, tmp_path / "o", progress=False)
+    x[5000] = np.inf
+    sf.write(bad, x, 16000, subtype="FLOAT")
+    with pytest.raises(savn.AudioError, match=r"1-1020-A-2.wav: sample 5000"):
+        sounds.prepare_esc50(src, None, progress=False)
+    x[5000] = 1e30
+    sf.write(bad, x, 16000, subtype="FLOAT")
+    with pytest.raises(savn.AudioError, match=r"1-1020-A-2.wav: sample 5000 has amplitude 1e\+30"):
+        sounds.prepare_esc50(src, None, progress=False)
+    assert not (tmp_path / "o").exists()
+    clips = np.zeros((2, sounds.CLIP_SAMPLES), dtype=np.float32)
+    clips[1, 7] = np.nan
+    with pytest.raises(savn.DatasetError, match="clip 1 has NaN"):
+        sounds.Bank(clips, [0, 1])
+
+
+def test_duplicate_meta_rows_are_errors_naming_the_row(tmp_path):
+    src = _fake_esc50(tmp_path / "src", n_per_class=1, sr=16000, seconds=1.5)
+    lines = (src / "meta.csv").read_text().splitlines()
+    (src / "meta.csv").write_text("\n".join([*lines, lines[3]]) + "\n")
+    with pytest.raises(savn.DatasetError, match=r"meta.csv: row 12 lists clip '1-1020-A-2'.*row 4"):
+        sounds.prepare_esc50(src, None, progress=False)
+
+
 def test_load_bank_errors(tmp_path, synth):
     with pytest.raises(FileNotFoundError, match="bank.json"):
         sounds.load_bank(tmp_path)

@@ -32,3 +32,23 @@ def add_scene_args(p: argparse.ArgumentParser, seed: int = 0) -> None:
         "--kind", default="apartment", help="layout kind: apartment, office, hotel, room"
     )
     p.add_argument("--seed", type=int, default=seed, help=f"layout seed (default {seed})")
+
+
+def _int_arg(text: str, low: int, what: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer {what}, got {text!r}") from None
+    if v < low:
+        raise argparse.ArgumentTypeError(f"expected an integer {what}, got {v}")
+    return v
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (argparse names the flag in its error)."""
+    return _int_arg(text, 1, ">= 1")
+
+
+def nonneg_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    return _int_arg(text, 0, ">= 0")

@@ -5,6 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from savn.commands import positive_int
+
+FORCE_HELP = (
+    "replace --out even if it is not a savn bank or holds other files (they are deleted); "
+    "without it such a folder is left untouched and the command fails"
+)
+
 
 def register(groups) -> None:
     data = groups["data"]
@@ -55,6 +62,7 @@ def register(groups) -> None:
         help="text file of clip ids to leave out (default: none; the report dropped 13 by ear)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the unheard 8:1:1 splits")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.set_defaults(func=cmd_esc50)
 
     p = data.add_parser(
@@ -67,7 +75,10 @@ def register(groups) -> None:
     )
     p.add_argument("--out", required=True, help="bank folder to write")
     p.add_argument("--seed", type=int, default=0, help="synthesis and split seed")
-    p.add_argument("--per-class", type=int, default=40, help="clips per class (default 40)")
+    p.add_argument(
+        "--per-class", type=positive_int, default=40, help="clips per class (default 40)"
+    )
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.set_defaults(func=cmd_synth)
 
     p = data.add_parser(
@@ -104,7 +115,9 @@ def cmd_esc50(args: argparse.Namespace) -> int:
     if source is None:
         raise ValueError("savn data esc50: give --source DIR_OR_ZIP or --download")
     classes = [c.strip() for c in args.classes.split(",")] if args.classes else sounds.CLASSES
-    bank = sounds.prepare_esc50(source, out, classes=classes, discard=args.discard, seed=args.seed)
+    bank = sounds.prepare_esc50(
+        source, out, classes=classes, discard=args.discard, seed=args.seed, force=args.force
+    )
     print(sounds.summary_table(bank), end="")
     if not args.discard:
         print("no clips discarded (the report dropped 13 of 400 by listening; see --discard)")
@@ -116,7 +129,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
     from savn import sounds
 
     bank = sounds.synth_bank(seed=args.seed, per_class=args.per_class)
-    bank.save(args.out)
+    bank.save(args.out, force=args.force)
     print(sounds.summary_table(bank), end="")
     print(f"wrote {args.out}")
     return 0

@@ -3,19 +3,25 @@ and its summary table."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import ctypes
+import errno
 import io
 import json
 import os
 import shutil
+import signal
 import tempfile
+import threading
+import time
 import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from savn import DatasetError
+from savn import DatasetError, SavnError
 
 SAMPLE_RATE = 16000
 """Sample rate of every bank clip (Hz)."""
@@ -96,6 +102,13 @@ class Bank:
                 f"bank {name!r}: clips must be float32 [N, {CLIP_SAMPLES}], "
                 f"got {clips.dtype} {list(clips.shape)}"
             )
+        finite = np.isfinite(clips).all(axis=1)
+        if not finite.all():
+            i = int(np.flatnonzero(~finite)[0])
+            raise DatasetError(
+                f"bank {name!r}: clip {i} has NaN or infinite samples ({int((~finite).sum())} "
+                "clip(s) in all); expected finite audio"
+            )
         class_ids = np.asarray(class_ids, dtype=np.int64)
         if class_ids.shape != (len(clips),):
             raise DatasetError(f"bank {name!r}: {len(clips)} clips but {len(class_ids)} class ids")
@@ -154,14 +167,23 @@ class Bank:
             raise ValueError(f"unknown class {class_name!r}; the bank has {self.classes}")
         return np.flatnonzero(self.class_ids == self.classes.index(class_name)).astype(np.int64)
 
-    def save(self, out: str | os.PathLike) -> Path:
+    def save(self, out: str | os.PathLike, force: bool = False) -> Path:
         """Write the bank to folder `out` (bank.npz, bank.json, summary.csv) atomically: into a
-        temporary sibling folder first, renamed over `out` at the end. An existing `out` is
-        replaced only if it is a bank (has bank.json) or empty."""
+        temporary sibling folder `.NAME.tmp-PID-*` first, then swapped with `out` in one
+        `renameat2(RENAME_EXCHANGE)` where the OS has it, so `out` is never missing, not even
+        for a process killed mid-swap (elsewhere: two renames with SIGINT/SIGTERM deferred, and
+        a killed swap's `.NAME.old-PID` is put back by the next save).
+
+        An existing `out` is replaced only if it is empty or a savn bank holding nothing but
+        the bank's own files; anything else (a folder that is not a bank, or a bank with a
+        user's extra files in it) raises `savn.SavnError` unless `force=True`. Temporary
+        folders that killed runs (dead PIDs) left beside `out` are removed first."""
         out = Path(out)
-        _check_replaceable(out)
+        if out.parent.is_dir():
+            clean_stale(out)
+        _check_replaceable(out, force)
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-{os.getpid()}-", dir=out.parent))
         try:
             np.savez(tmp / BANK_NPZ, clips=self.clips, class_ids=self.class_ids)
             doc = {
@@ -177,9 +199,9 @@ class Bank:
             (tmp / BANK_JSON).write_text(json.dumps(doc, indent=1, default=_json_default))
             (tmp / SUMMARY_CSV).write_text(summary_table(self, fmt="csv"))
             _replace_dir(tmp, out)
-        except BaseException:
+        finally:
+            # After an exchange `tmp` holds the old bank; after a failure, the partial new one.
             shutil.rmtree(tmp, ignore_errors=True)
-            raise
         return out
 
 
@@ -189,31 +211,156 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def _check_replaceable(out: Path) -> None:
-    if out.exists():
-        if not out.is_dir():
-            raise ValueError(f"{out}: exists and is not a folder; expected a bank folder to write")
-        if any(out.iterdir()) and not (out / BANK_JSON).exists():
-            raise ValueError(
-                f"{out}: folder is not empty and holds no {BANK_JSON}; refusing to replace it"
-            )
+BANK_FILES = frozenset({BANK_JSON, BANK_NPZ, SUMMARY_CSV})
+"""The files `Bank.save` writes; a bank folder holding anything else is not replaced silently."""
+
+
+def _is_bank_json(path: Path) -> bool:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return isinstance(doc, dict) and doc.get("format") == "savn-sound-bank"
+
+
+def _check_replaceable(out: Path, force: bool = False) -> None:
+    if not out.exists() and not out.is_symlink():
+        return
+    if not out.is_dir() or out.is_symlink():
+        raise SavnError(
+            f"{out}: exists and is not a folder; expected a bank folder to write (remove it "
+            "or choose another --out)"
+        )
+    if force:
+        return
+    names = sorted(p.name for p in out.iterdir())
+    if not names:
+        return
+    if BANK_JSON not in names or not _is_bank_json(out / BANK_JSON):
+        raise SavnError(
+            f"{out}: folder is not empty and is not a savn sound bank (no valid {BANK_JSON}); "
+            "refusing to replace it (pass --force / force=True to replace it and everything "
+            "in it)"
+        )
+    extra = [n for n in names if n not in BANK_FILES]
+    if extra:
+        shown = ", ".join(extra[:5]) + (f" and {len(extra) - 5} more" if len(extra) > 5 else "")
+        raise SavnError(
+            f"{out}: the bank folder also holds {shown}, which a new bank would delete; "
+            "refusing to replace it (move them away, or pass --force / force=True)"
+        )
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError):
+        return True
+    return True
+
+
+_STALE_UNOWNED_S = 3600.0
+"""Temporary folders without a PID in their name (savn before 0.1.x) count as stale after an
+hour without changes."""
+
+
+def clean_stale(out: str | os.PathLike) -> list[Path]:
+    """Removes what killed saves of bank `out` left beside it: `.NAME.tmp-PID-*` folders of
+    dead processes, and `.NAME.old-PID` (a bank moved aside mid-swap), which is renamed back
+    to `out` when `out` is missing, else removed. Returns the paths removed or restored."""
+    out = Path(out)
+    done = []
+    tmp_prefix, old_prefix = f".{out.name}.tmp-", f".{out.name}.old-"
+    for p in sorted(out.parent.iterdir()):
+        name = p.name
+        if name.startswith(old_prefix):
+            pid = name[len(old_prefix) :]
+        elif name.startswith(tmp_prefix):
+            pid = name[len(tmp_prefix) :].split("-", 1)[0]
+        else:
+            continue
+        if pid.isdigit():
+            if _pid_alive(int(pid)):
+                continue
+        else:
+            try:
+                if time.time() - p.stat().st_mtime < _STALE_UNOWNED_S:
+                    continue
+            except OSError:
+                continue
+        if name.startswith(old_prefix) and not out.exists() and (p / BANK_JSON).is_file():
+            os.rename(p, out)
+        else:
+            shutil.rmtree(p, ignore_errors=True)
+        done.append(p)
+    return done
+
+
+AT_FDCWD = -100
+RENAME_EXCHANGE = 2
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Atomically swaps two existing paths (Linux renameat2 RENAME_EXCHANGE). False where the
+    OS or file system cannot (the caller falls back to two renames)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    fn.restype = ctypes.c_int
+    if fn(AT_FDCWD, os.fsencode(a), AT_FDCWD, os.fsencode(b), RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP, errno.EPERM):
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+@contextlib.contextmanager
+def _signals_deferred():
+    """SIGINT and SIGTERM arriving inside the block are delivered when it ends (main thread
+    only; elsewhere Python delivers signals to the main thread anyway)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+    sigs = [signal.SIGINT, signal.SIGTERM]
+    prev = {s: signal.signal(s, lambda n, _f: got.append(n)) for s in sigs}
+    try:
+        yield
+    finally:
+        for s, h in prev.items():
+            signal.signal(s, h)
+        for n in got:
+            signal.raise_signal(n)
 
 
 def _replace_dir(tmp: Path, out: Path) -> None:
-    """Rename `tmp` to `out`; an existing `out` is moved aside first and removed after."""
-    old = None
-    if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        shutil.rmtree(old, ignore_errors=True)
-        out.rename(old)
-    try:
-        tmp.rename(out)
-    except BaseException:
-        if old is not None:
-            old.rename(out)
-        raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+    """Puts folder `tmp` at `out`. A missing `out` is a plain rename; an existing one is
+    exchanged with `tmp` atomically (then `tmp` holds the old bank, for the caller to remove),
+    or, where the OS cannot exchange, moved aside to `.NAME.old-PID` and `tmp` renamed in with
+    signals deferred, `.old` put back on failure."""
+    if not out.exists():
+        os.rename(tmp, out)
+        return
+    if _exchange(tmp, out):
+        return
+    old = out.with_name(f".{out.name}.old-{os.getpid()}")
+    shutil.rmtree(old, ignore_errors=True)
+    with _signals_deferred():
+        os.rename(out, old)
+        try:
+            os.rename(tmp, out)
+        except BaseException:
+            os.rename(old, out)
+            raise
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def summary_table(bank: Bank, fmt: str = "text") -> str:

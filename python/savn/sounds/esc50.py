@@ -17,7 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from savn import AudioError, DatasetError
-from savn.sounds.bank import CLASSES, CLIP_SAMPLES, SAMPLE_RATE, Bank
+from savn.sounds.bank import (
+    CLASSES,
+    CLIP_SAMPLES,
+    SAMPLE_RATE,
+    Bank,
+    _check_replaceable,
+    clean_stale,
+)
 from savn.sounds.resample import WINDOW_HOP_S, resample, select_window
 
 ESC50_URL = "https://github.com/karoldvl/ESC-50/archive/master.zip"
@@ -93,7 +100,21 @@ class _Source:
         missing = {"filename", "category"} - set(reader.fieldnames or [])
         if missing:
             raise DatasetError(f"{self.meta_name}: missing column(s) {sorted(missing)}")
-        return list(reader)
+        rows = list(reader)
+        seen: dict[str, int] = {}
+        for k, r in enumerate(rows):
+            # Row k is line k + 2 of the file (line 1 is the header).
+            stem = Path(r.get("filename") or "").stem
+            if not stem:
+                raise DatasetError(f"{self.meta_name}: row {k + 2}: empty `filename`")
+            if stem in seen:
+                raise DatasetError(
+                    f"{self.meta_name}: row {k + 2} lists clip {stem!r} ({r['filename']}) "
+                    f"again (first on row {seen[stem]}); each clip must appear once, or it "
+                    "could land in two unheard splits"
+                )
+            seen[stem] = k + 2
+        return rows
 
     def resolve(self, filename: str) -> str:
         """The audio member/file for a meta filename: as written, else the same stem with
@@ -152,6 +173,7 @@ def prepare_esc50(
     discard: str | os.PathLike | Iterable[str] | None = None,
     seed: int = 0,
     progress: bool = True,
+    force: bool = False,
 ) -> Bank:
     """Prepare the report's ESC-50 bank from `source` (folder or zip, see `_Source`).
 
@@ -170,12 +192,20 @@ def prepare_esc50(
     default discards none). Ids absent from the source are listed in `info["discard_missing"]`.
 
     The bank is written to `out` (if not None) atomically by `Bank.save`: any bad input raises
-    before anything is written, and an existing bank at `out` is left as it was.
+    before anything is written, and an existing bank at `out` is left as it was. An `out`
+    that is not a savn bank, or holds files besides the bank's, is refused before any work
+    unless `force` (see `Bank.save`).
     Errors name the file: `FileNotFoundError` (missing folder or clip), `savn.AudioError`
-    (corrupt file, shorter than 1 s, sample rate below 16 kHz, silent), `savn.DatasetError`
-    (no metadata, unknown class)."""
+    (corrupt file, shorter than 1 s, sample rate below 16 kHz, silent, a sample that is NaN or
+    infinite or beyond +-`MAX_SOURCE_PEAK`), `savn.DatasetError` (no metadata, unknown class,
+    a clip listed twice in the metadata, naming both rows)."""
     from tqdm import tqdm
 
+    if out is not None:
+        out = Path(out)
+        if out.parent.is_dir():
+            clean_stale(out)
+        _check_replaceable(out, force)
     src = _Source(source)
     rows = src.rows()
     classes = list(classes)
@@ -206,6 +236,7 @@ def prepare_esc50(
         name = src.resolve(r["filename"])
         shown = src.display(name)
         x, sr = src.read(name)
+        _check_samples(x, shown)
         if sr < SAMPLE_RATE:
             raise AudioError(
                 f"{shown}: sample rate {sr} Hz; expected at least {SAMPLE_RATE} Hz (bank rate)"
@@ -262,8 +293,34 @@ def prepare_esc50(
         clips.astype(np.float32), class_ids, classes, meta, name="esc50", split_seed=seed, info=info
     )
     if out is not None:
-        bank.save(out)
+        bank.save(out, force=force)
     return bank
+
+
+MAX_SOURCE_PEAK = 100.0
+"""Largest |sample| accepted in a source file (decoded to float; PCM files lie in [-1, 1]).
+Float files may exceed full scale a little; 40 dB over it is a corrupt or wrongly scaled file,
+whose energy would dominate the bank's normalisation."""
+
+
+def _check_samples(x: np.ndarray, shown: str) -> None:
+    """Raises AudioError naming the file if a sample is NaN, infinite or beyond
+    +-MAX_SOURCE_PEAK (one bad file would otherwise corrupt every clip of the bank through the
+    common energy normalisation)."""
+    bad = np.flatnonzero(~np.isfinite(x))
+    if len(bad):
+        i = int(bad[0])
+        raise AudioError(
+            f"{shown}: sample {i} ({i / max(len(x), 1):.0%} into the file) is {x[i]}, and "
+            f"{len(bad)} sample(s) in all are not finite; expected finite audio"
+        )
+    if len(x):
+        i = int(np.argmax(np.abs(x)))
+        if abs(x[i]) > MAX_SOURCE_PEAK:
+            raise AudioError(
+                f"{shown}: sample {i} has amplitude {x[i]:.3g}; expected |x| <= "
+                f"{MAX_SOURCE_PEAK:g} (full scale is 1): a corrupt or wrongly scaled file"
+            )
 
 
 def download_esc50(
