@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from savn import _sim
+from savn._sim import VisionError
 
 Renderer = _sim.Renderer
 
@@ -33,6 +34,8 @@ def render(
     to `max_depth` if given), `semantic` uint8 [H, W] (ids of `SEMANTIC_CLASSES`) and `material`
     uint8 [H, W] (index in the scene's material table, 255 where none).
     """
+    if max_depth is not None and not (np.isfinite(max_depth) and max_depth > 0):
+        raise VisionError(f"vision `max_depth`: expected a depth > 0 m, got {max_depth!r}")
     x, y, z = (float(v) for v in position_xyz)
     cam = Renderer(scene, width, height, hfov_deg, z)
     out = cam.render(x, y, float(heading_rad))

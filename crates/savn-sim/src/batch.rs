@@ -16,7 +16,7 @@ use rayon::prelude::*;
 
 use crate::config::{EnvConfig, EpisodeOrder};
 use crate::env::{EnvState, EpisodeMetrics, StepResult};
-use crate::episode::{sample_episode, ClipPool, Dataset, Episode};
+use crate::episode::{sample_episode, ClipPool, Dataset, Episode, MAX_DATASET_EPISODES};
 use crate::error::{Result, SimError};
 use crate::nav::{NavGraph, NUM_ACTIONS};
 use crate::resources::{ClipBank, Resources, SceneEntry};
@@ -136,12 +136,16 @@ impl Batch {
         num_envs: usize,
     ) -> Result<Batch> {
         cfg.check()?;
-        if num_envs == 0 {
-            return Err(SimError::argument("num_envs", "expected at least 1 env"));
+        if num_envs == 0 || num_envs > MAX_NUM_ENVS {
+            return Err(SimError::argument(
+                "num_envs",
+                format!("expected 1..={MAX_NUM_ENVS} envs, got {num_envs}"),
+            ));
         }
         if scenes.is_empty() {
             return Err(SimError::config("scenes", "expected at least one scene"));
         }
+        check_heights(&cfg, &scenes)?;
         let num_classes = bank.num_classes().max(1);
         match &source {
             EpisodeSource::Sample(pool) => {
@@ -167,6 +171,28 @@ impl Batch {
         }
         let res = Arc::new(Resources { scenes, bank });
         let sensors = SensorGroup::new(&cfg, &res)?;
+        let obs_bytes: usize = sensors
+            .specs()
+            .map(|s| {
+                let item = match s.dtype {
+                    DType::F32 => 4,
+                    DType::U8 => 1,
+                };
+                s.len().saturating_mul(item)
+            })
+            .fold(0usize, |a, b| a.saturating_add(b))
+            .saturating_mul(num_envs);
+        if obs_bytes > MAX_OBS_BYTES {
+            return Err(SimError::argument(
+                "num_envs",
+                format!(
+                    "{num_envs} envs of these sensors need {:.1} GiB of observations per step; \
+                     expected at most {} GiB (fewer envs or smaller images)",
+                    obs_bytes as f64 / f64::from(1u32 << 30),
+                    MAX_OBS_BYTES >> 30
+                ),
+            ));
+        }
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(cfg.num_threads)
             .thread_name(|i| format!("savn-batch-{i}"))
@@ -526,6 +552,116 @@ impl Batch {
     }
 }
 
+/// Most envs in one batch (documented in docs/limits.md).
+pub const MAX_NUM_ENVS: usize = 4096;
+/// Largest observation buffer of one batch step, all sensors and envs (bytes).
+pub const MAX_OBS_BYTES: usize = 8 << 30;
+
+/// The ears and the sources must be inside every scene (above the floor, below the ceiling).
+fn check_heights(cfg: &EnvConfig, scenes: &[Arc<SceneEntry>]) -> Result<()> {
+    let lowest = scenes
+        .iter()
+        .min_by(|a, b| a.scene.ceiling_height.total_cmp(&b.scene.ceiling_height));
+    let Some(low) = lowest else { return Ok(()) };
+    let ceiling = low.scene.ceiling_height;
+    let uses_audio = cfg
+        .sensors
+        .iter()
+        .any(|s| s.starts_with("audio") || s == "waveform");
+    if uses_audio && cfg.audio.ear_height >= ceiling {
+        return Err(SimError::config(
+            "audio.ear_height",
+            format!(
+                "{} m is not below the ceiling of scene `{}` ({ceiling} m); expected ears \
+                 between the floor and every ceiling",
+                cfg.audio.ear_height, low.scene.id
+            ),
+        ));
+    }
+    if cfg.episode.source_height >= ceiling {
+        return Err(SimError::config(
+            "episode.source_height",
+            format!(
+                "{} m is not below the ceiling of scene `{}` ({ceiling} m)",
+                cfg.episode.source_height, low.scene.id
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// A fingerprint of scenes with their graphs: ids, geometry (the scene JSON), grid spacing,
+/// node positions and edges, hashed in order. Two scene sets with the same fingerprint give
+/// node ids the same meaning, so a dataset sampled on one plays correctly on the other.
+pub fn scene_fingerprint(scenes: &[Arc<SceneEntry>]) -> String {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    let mut eat = |x: u64| h = crate::util::splitmix(h ^ x);
+    for e in scenes {
+        eat(crate::util::hash_str(&e.scene.id));
+        eat(crate::util::hash_str(&e.scene.to_json()));
+        let g = &e.graph;
+        eat(g.grid_size().to_bits());
+        eat(g.num_nodes() as u64);
+        for p in g.positions() {
+            eat(p[0].to_bits());
+            eat(p[1].to_bits());
+        }
+        for (a, b) in g.edges() {
+            eat(u64::from(a) << 32 | u64::from(b));
+        }
+    }
+    format!("{h:016x}")
+}
+
+/// Checks a dataset episode against the graph it will play on: the nodes exist, each source
+/// sits on its node, and the stored geodesic distance and optimal action count are the
+/// graph's (they feed SPL and SNA, so an edited or foreign file cannot skew the metrics).
+pub fn verify_episode(ep: &Episode, entry: &SceneEntry) -> std::result::Result<(), String> {
+    let graph = &entry.graph;
+    ep.validate(graph).map_err(|e| e.to_string())?;
+    let ceiling = entry.scene.ceiling_height;
+    for (k, s) in ep.sources.iter().enumerate() {
+        let p = graph.position(s.node);
+        let z = s.position[2];
+        if !((p[0] - s.position[0]).abs() <= 1e-6 && (p[1] - s.position[1]).abs() <= 1e-6) {
+            return Err(format!(
+                "sources[{k}] is at ({}, {}) but node {} of scene `{}` is at ({}, {}); was the \
+                 dataset sampled on another grid or scene set?",
+                s.position[0], s.position[1], s.node, entry.scene.id, p[0], p[1]
+            ));
+        }
+        if !(z.is_finite() && z >= 0.0 && z < ceiling) {
+            return Err(format!(
+                "sources[{k}].position: height {z} m; expected 0 <= z < the ceiling ({ceiling} m)"
+            ));
+        }
+    }
+    let goal = ep.target_source().node;
+    let hops = graph.hops_from(goal)[ep.start.node as usize];
+    if hops == u32::MAX {
+        return Err(format!(
+            "the target (node {goal}) is not reachable from the start (node {})",
+            ep.start.node
+        ));
+    }
+    let geodesic = f64::from(hops) * graph.grid_size();
+    if (geodesic - ep.geodesic_distance).abs() > 1e-6 {
+        return Err(format!(
+            "geodesic_distance is {} but the graph gives {geodesic} m",
+            ep.geodesic_distance
+        ));
+    }
+    let optimal = graph.optimal_actions(ep.start, goal);
+    if optimal != Some(ep.optimal_actions) {
+        return Err(format!(
+            "optimal_actions is {} but the graph gives {}",
+            ep.optimal_actions,
+            optimal.map_or("none".to_string(), |o| o.to_string())
+        ));
+    }
+    Ok(())
+}
+
 /// Checks a dataset episode against its scene's graph and the bank.
 pub fn check_episode(ep: &Episode, graph: &NavGraph, bank: &ClipBank) -> Result<()> {
     ep.validate(graph)?;
@@ -613,47 +749,99 @@ pub fn build_scenes(cfg: &EnvConfig, split: &str) -> Result<Vec<Arc<SceneEntry>>
 
 /// Where a batch over `scenes` (the scenes of `cfg.split`) gets its episodes: the dataset file
 /// `episodes` (which must be of that split and scene set) or, without one, sampled from `pool`.
+///
+/// The dataset's header must match what the batch plays: split, scene set and seed, grid
+/// spacing and scene fingerprint (where the file records them), number of sources, and, when
+/// `sounds` = (bank name, bank split kind) is given, the sound bank and split its clip ids
+/// come from. Every episode is then verified against its graph ([`verify_episode`]).
 pub fn episode_source(
     cfg: &EnvConfig,
     scenes: &[Arc<SceneEntry>],
     episodes: Option<&Path>,
     pool: ClipPool,
+    sounds: Option<(&str, &str)>,
 ) -> Result<EpisodeSource> {
     let Some(path) = episodes else {
         return Ok(EpisodeSource::Sample(pool));
     };
     let ds = Dataset::load(path)?;
-    if ds.split != cfg.split || ds.scene_seed != cfg.scenes.seed {
-        return Err(SimError::Dataset {
-            path: path.to_path_buf(),
-            reason: format!(
-                "made for split `{}` of scene seed {}, but the config asks for split `{}` of scene seed {}",
-                ds.split, ds.scene_seed, cfg.split, cfg.scenes.seed
-            ),
-        });
+    let bad = |reason: String| SimError::Dataset {
+        path: path.to_path_buf(),
+        reason,
+    };
+    if ds.split != cfg.split || ds.scene_seed != cfg.scenes.seed || ds.scene_set != cfg.scenes.name
+    {
+        return Err(bad(format!(
+            "made for split `{}` of scene set `{}` seed {}, but the config asks for split `{}` \
+             of scene set `{}` seed {}",
+            ds.split, ds.scene_set, ds.scene_seed, cfg.split, cfg.scenes.name, cfg.scenes.seed
+        )));
+    }
+    if let Some(g) = ds.grid_size {
+        if g != cfg.nav.grid_size {
+            return Err(bad(format!(
+                "made on a {g} m navigation grid, but the config's nav.grid_size is {} m (node \
+                 ids would point at other cells)",
+                cfg.nav.grid_size
+            )));
+        }
+    }
+    if let Some(f) = &ds.scene_fingerprint {
+        let here = scene_fingerprint(scenes);
+        if *f != here {
+            return Err(bad(format!(
+                "scene_fingerprint {f} differs from this config's scenes and graphs ({here}): \
+                 the dataset was sampled on other scenes, another grid or another agent radius"
+            )));
+        }
+    }
+    if ds.num_sources != cfg.episode.num_sources {
+        return Err(bad(format!(
+            "episodes of {} sources, but the config's episode.num_sources is {}",
+            ds.num_sources, cfg.episode.num_sources
+        )));
+    }
+    if let Some((bank, split)) = sounds {
+        if ds.sound_bank != bank || ds.sound_split != split {
+            return Err(bad(format!(
+                "clips from sound bank `{}` split `{}`, but the config plays bank `{bank}` \
+                 split `{split}` (sounds.bank, sounds.split)",
+                ds.sound_bank, ds.sound_split
+            )));
+        }
     }
     let origin = path.display().to_string();
-    Ok(EpisodeSource::Fixed(resolve_episodes(
-        ds.episodes,
-        scenes,
-        &origin,
-    )?))
+    let eps = resolve_episodes(ds.episodes, scenes, &origin)?;
+    eps.par_iter().enumerate().try_for_each(|(i, (si, ep))| {
+        verify_episode(ep, &scenes[*si])
+            .map_err(|r| bad(format!("episodes[{i}] (episode {}): {r}", ep.episode_id)))
+    })?;
+    Ok(EpisodeSource::Fixed(eps))
 }
 
 impl Batch {
     /// A batch of `num_envs` envs as a config describes it: the scenes of `cfg.split`, episodes
-    /// from the dataset file `episodes` or sampled from the clips of `bank` flagged in `keep`.
+    /// from the dataset file `episodes` or sampled from the clips of `bank` flagged in `keep`;
+    /// `sounds` (bank name, split kind) is checked against the dataset's header.
+    #[allow(clippy::too_many_arguments)]
     pub fn from_config(
         cfg: EnvConfig,
         bank: Arc<ClipBank>,
         keep: &[bool],
         episodes: Option<&Path>,
+        sounds: Option<(&str, &str)>,
         num_envs: usize,
     ) -> Result<Batch> {
         cfg.check()?;
+        if num_envs == 0 || num_envs > MAX_NUM_ENVS {
+            return Err(SimError::argument(
+                "num_envs",
+                format!("expected 1..={MAX_NUM_ENVS} envs, got {num_envs}"),
+            ));
+        }
         let pool = bank.pool(keep)?;
         let scenes = build_scenes(&cfg, &cfg.split)?;
-        let source = episode_source(&cfg, &scenes, episodes, pool)?;
+        let source = episode_source(&cfg, &scenes, episodes, pool, sounds)?;
         Batch::new(cfg, scenes, bank, source, num_envs)
     }
 }
@@ -668,8 +856,11 @@ pub fn sample_episodes(
     seed: u64,
     pool: &ClipPool,
 ) -> Result<Vec<Episode>> {
-    if num == 0 {
-        return Err(SimError::argument("num", "expected at least 1 episode"));
+    if num == 0 || num > MAX_DATASET_EPISODES {
+        return Err(SimError::argument(
+            "num",
+            format!("expected 1..={MAX_DATASET_EPISODES} episodes, got {num}"),
+        ));
     }
     let mut scenes = build_scenes(cfg, split)?;
     if let Some(i) = scene {
@@ -698,7 +889,14 @@ pub fn generate_dataset(
     sound_bank: &str,
     sound_split: &str,
 ) -> Result<Dataset> {
-    let episodes = sample_episodes(cfg, split, None, num, seed, pool)?;
+    if num == 0 || num > MAX_DATASET_EPISODES {
+        return Err(SimError::argument(
+            "num",
+            format!("expected 1..={MAX_DATASET_EPISODES} episodes, got {num}"),
+        ));
+    }
+    let scenes = build_scenes(cfg, split)?;
+    let episodes = sample_dataset(cfg, &scenes, num, seed, pool)?;
     Ok(Dataset {
         version: 1,
         scene_set: cfg.scenes.name.clone(),
@@ -709,6 +907,8 @@ pub fn generate_dataset(
         seed,
         num_sources: cfg.episode.num_sources,
         min_spacing: cfg.episode.min_spacing,
+        grid_size: Some(cfg.nav.grid_size),
+        scene_fingerprint: Some(scene_fingerprint(&scenes)),
         episodes,
     })
 }

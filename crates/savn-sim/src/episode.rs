@@ -296,8 +296,23 @@ pub struct Dataset {
     pub seed: u64,
     pub num_sources: u32,
     pub min_spacing: f64,
+    /// Navigation grid spacing (metres) the node ids refer to; absent in files written before
+    /// it was recorded (then the per-episode checks against the graph stand alone).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grid_size: Option<f64>,
+    /// Fingerprint of the split's scenes and graphs (`batch::scene_fingerprint`): a dataset
+    /// plays only on the very scenes and grid it was sampled on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene_fingerprint: Option<String>,
     pub episodes: Vec<Episode>,
 }
+
+/// Most episodes in one dataset (the report's train set has 109 676).
+pub const MAX_DATASET_EPISODES: usize = 2_000_000;
+/// Largest dataset accepted, decompressed (bytes).
+pub const MAX_DATASET_BYTES: u64 = 2 << 30;
+/// Most sources of one episode (one per class; banks have at most this many classes).
+pub const MAX_SOURCES: usize = 64;
 
 impl Dataset {
     /// Serialises to gzip JSON bytes (deterministic: fixed header, field order as declared).
@@ -319,14 +334,18 @@ impl Dataset {
     /// Reads a gzip (or plain) JSON dataset; truncated or malformed files give a
     /// `SimError::Dataset` naming the file.
     pub fn load(path: &Path) -> Result<Dataset> {
-        let bytes = std::fs::read(path).map_err(|e| SimError::io(path, e))?;
         let bad = |reason: String| SimError::Dataset {
             path: path.to_path_buf(),
             reason,
         };
+        let mut bytes = Vec::new();
+        std::fs::File::open(path)
+            .and_then(|f| f.take(MAX_DATASET_BYTES + 1).read_to_end(&mut bytes))
+            .map_err(|e| SimError::io(path, e))?;
         let text = if bytes.starts_with(&[0x1f, 0x8b]) {
             let mut s = Vec::new();
             flate2::read::GzDecoder::new(&bytes[..])
+                .take(MAX_DATASET_BYTES + 1)
                 .read_to_end(&mut s)
                 .map_err(|e| {
                     bad(format!(
@@ -337,6 +356,12 @@ impl Dataset {
         } else {
             bytes
         };
+        if text.len() as u64 > MAX_DATASET_BYTES {
+            return Err(bad(format!(
+                "larger than {MAX_DATASET_BYTES} bytes (decompressed); expected at most \
+                 {MAX_DATASET_EPISODES} episodes"
+            )));
+        }
         let de = &mut serde_json::Deserializer::from_slice(&text);
         let ds: Dataset = serde_path_to_error::deserialize(de).map_err(|e| {
             let path = e.path().to_string();
@@ -345,7 +370,26 @@ impl Dataset {
         if ds.version != 1 {
             return Err(bad(format!("expected version 1, got {}", ds.version)));
         }
+        if ds.episodes.is_empty() || ds.episodes.len() > MAX_DATASET_EPISODES {
+            return Err(bad(format!(
+                "episodes: expected 1..={MAX_DATASET_EPISODES} episodes, got {}",
+                ds.episodes.len()
+            )));
+        }
         for (i, ep) in ds.episodes.iter().enumerate() {
+            if ep.sources.len() > MAX_SOURCES {
+                return Err(bad(format!(
+                    "episodes[{i}].sources: expected at most {MAX_SOURCES} sources, got {}",
+                    ep.sources.len()
+                )));
+            }
+            if ep.sources.len() != ds.num_sources as usize {
+                return Err(bad(format!(
+                    "episodes[{i}].sources: {} sources, but the header's num_sources is {}",
+                    ep.sources.len(),
+                    ds.num_sources
+                )));
+            }
             if ep.sources.is_empty() || ep.target as usize >= ep.sources.len() {
                 return Err(bad(format!(
                     "episodes[{i}].target: expected an index below the {} sources, got {}",

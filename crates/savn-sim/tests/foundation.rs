@@ -277,6 +277,8 @@ fn dataset_bytes_are_deterministic_and_truncation_is_reported() {
         seed: 3,
         num_sources: 2,
         min_spacing: 1.5,
+        grid_size: Some(0.5),
+        scene_fingerprint: None,
         episodes: (0..100)
             .map(|i| sample_episode(&g, "a", 0, 3, i, &cfg, &ClipPool::uniform(10, 4)).unwrap())
             .collect(),

@@ -90,6 +90,9 @@ pub struct NavGraph {
 
 pub const NONE: u32 = u32::MAX;
 
+/// Most grid cells of one scene's graph (documented in docs/limits.md).
+pub const MAX_GRID_CELLS: usize = 1 << 20;
+
 impl NavGraph {
     /// Builds the graph of `scene` with the given parameters.
     pub fn build(scene: &Scene, cfg: &NavConfig) -> Result<NavGraph> {
@@ -97,8 +100,26 @@ impl NavGraph {
         let g = cfg.grid_size;
         let r = cfg.agent_radius;
         let (lo, hi) = scene.bounds();
-        let cols = ((hi[0] - lo[0]) / g).floor().max(0.0) as usize;
-        let rows = ((hi[1] - lo[1]) / g).floor().max(0.0) as usize;
+        let (cols_f, rows_f) = (
+            ((hi[0] - lo[0]) / g).floor().max(0.0),
+            ((hi[1] - lo[1]) / g).floor().max(0.0),
+        );
+        // Checked in floating point before any allocation (a 1e5 m room used to abort on a
+        // 40 GB allocation); scenes are at most scene::MAX_EXTENT wide, so only a fine grid
+        // over a large scene gets here.
+        if cols_f * rows_f > MAX_GRID_CELLS as f64 {
+            return Err(SimError::config(
+                "nav.grid_size",
+                format!(
+                    "scene `{}` ({:.1} m x {:.1} m) at {g} m needs {cols_f} x {rows_f} grid cells; \
+                     expected at most {MAX_GRID_CELLS} (use a coarser grid)",
+                    scene.id,
+                    hi[0] - lo[0],
+                    hi[1] - lo[1]
+                ),
+            ));
+        }
+        let (cols, rows) = (cols_f as usize, rows_f as usize);
         let origin = lo;
         let centre = |c: usize, rw: usize| {
             [

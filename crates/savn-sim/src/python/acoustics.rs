@@ -8,7 +8,7 @@ use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUnty
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use super::{IntoPy, PyScene};
+use super::{IntoPy, PyScene, MAX_OUTPUT_BYTES};
 use crate::acoustics::engine::{energy_field, line_of_sight_itd, mix_points, rir_points};
 use crate::acoustics::{AudioConfig, AudioOutput, Engine, PoseRequest};
 use crate::dsp::{Plans, SPEC_F, SPEC_T, WAVE_LEN};
@@ -266,6 +266,26 @@ impl PyAudioRenderer {
                 )
             })
             .py_err()?;
+        if let Some((i, &h)) = heading.as_slice()?.iter().enumerate().find(|(_, &h)| h > 3) {
+            return Err(SimError::argument(
+                "heading",
+                format!("expected headings in 0..=3, got {h} at row {i}"),
+            ))
+            .py_err();
+        }
+        let bytes = n.saturating_mul(output.floats()).saturating_mul(4);
+        if bytes > MAX_OUTPUT_BYTES {
+            return Err(SimError::argument(
+                "receiver",
+                format!(
+                    "{n} poses need {:.1} GiB of output; expected at most {} GiB per call \
+                     (render in chunks)",
+                    bytes as f64 / f64::from(1u32 << 30),
+                    MAX_OUTPUT_BYTES >> 30
+                ),
+            ))
+            .py_err();
+        }
         let (sn, ci) = (source_nodes.as_array(), clip_ids.as_array());
         let (sc, rc, hd, tg) = (
             scene.as_array(),
@@ -309,6 +329,13 @@ impl PyAudioRenderer {
         receiver_node: u32,
         heading: u8,
     ) -> PyResult<Bound<'py, numpy::PyArray2<f32>>> {
+        if heading > 3 {
+            return Err(SimError::argument(
+                "heading",
+                format!("expected 0..=3, got {heading}"),
+            ))
+            .py_err();
+        }
         let out = py
             .detach(|| {
                 self.engine.rir_between_nodes(

@@ -106,22 +106,38 @@ type StepOut<'py> = (
 impl PyBatch {
     /// `config_json`: the env section of a savn config as JSON. `bank`: the sound bank; `keep`:
     /// bool [N], the clips of the split episodes draw from. `episodes`: a dataset file to
-    /// play instead of sampling on the fly.
+    /// play instead of sampling on the fly; `sound_bank` and `sound_split` (the config's bank
+    /// name and split kind), when given, must match the dataset's header.
     #[new]
-    #[pyo3(signature = (config_json, num_envs, bank, keep, *, episodes=None))]
+    #[pyo3(signature = (config_json, num_envs, bank, keep, *, episodes=None, sound_bank=None, sound_split=None))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
         config_json: &str,
-        num_envs: usize,
+        num_envs: i64,
         bank: &PySoundBank,
         keep: PyReadonlyArray1<'_, bool>,
         episodes: Option<PathBuf>,
+        sound_bank: Option<String>,
+        sound_split: Option<String>,
     ) -> PyResult<Self> {
         let cfg = EnvConfig::from_json(config_json).py_err()?;
+        let max = crate::batch::MAX_NUM_ENVS;
+        let num_envs = usize::try_from(num_envs)
+            .ok()
+            .filter(|n| (1..=max).contains(n))
+            .ok_or_else(|| {
+                SimError::argument(
+                    "num_envs",
+                    format!("expected 1..={max} envs, got {num_envs}"),
+                )
+            })
+            .py_err()?;
         let keep = keep.as_slice()?.to_vec();
         let bank = bank.inner.clone();
+        let sounds = sound_bank.as_deref().zip(sound_split.as_deref());
         let batch = py
-            .detach(|| Batch::from_config(cfg, bank, &keep, episodes.as_deref(), num_envs))
+            .detach(|| Batch::from_config(cfg, bank, &keep, episodes.as_deref(), sounds, num_envs))
             .py_err()?;
         Ok(PyBatch {
             batch: Mutex::new(batch),

@@ -63,6 +63,10 @@ create_exception!(
     "An internal invariant of savn failed: a bug in savn, not in the input (please report it)."
 );
 
+/// Largest output one call may allocate (`render_many` frames, `AudioRenderer.render` rows):
+/// beyond it the call is an error naming the pose count, not an out-of-memory kill.
+pub(crate) const MAX_OUTPUT_BYTES: usize = 4 << 30;
+
 /// The one mapping from core errors to Python exceptions.
 pub(crate) fn to_py(e: SimError) -> PyErr {
     let msg = e.to_string();
@@ -218,9 +222,18 @@ impl PyScene {
     fn num_nodes(&self) -> usize {
         self.inner.graph.num_nodes()
     }
-    /// Node nearest to (x, y).
-    fn nearest_node(&self, x: f64, y: f64) -> u32 {
-        self.inner.graph.nearest_node([x, y])
+    /// Node nearest to (x, y); a NaN or infinite coordinate is an error naming it.
+    fn nearest_node(&self, x: f64, y: f64) -> PyResult<u32> {
+        for (name, v) in [("x", x), ("y", y)] {
+            if !v.is_finite() {
+                return Err(SimError::argument(
+                    name,
+                    format!("expected a finite coordinate in metres, got {v}"),
+                ))
+                .py_err();
+            }
+        }
+        Ok(self.inner.graph.nearest_node([x, y]))
     }
     fn __repr__(&self) -> String {
         format!(

@@ -204,6 +204,22 @@ impl PyRenderer {
             ))
             .py_err();
         }
+        let px = self.renderer.config().width * self.renderer.config().height;
+        // rgb (3) + depth (4) + semantic (1) + material (1) bytes per pixel.
+        let bytes = x.len().saturating_mul(px).saturating_mul(9);
+        if bytes > super::MAX_OUTPUT_BYTES {
+            return Err(SimError::vision(
+                "poses",
+                format!(
+                    "{} poses of {px} pixels need {:.1} GiB; expected at most {} GiB per call \
+                     (render in chunks)",
+                    x.len(),
+                    bytes as f64 / f64::from(1u32 << 30),
+                    super::MAX_OUTPUT_BYTES >> 30
+                ),
+            ))
+            .py_err();
+        }
         let z = self.renderer.config().camera_height;
         let cams: Vec<Camera> = (0..x.len())
             .map(|k| Camera {

@@ -148,6 +148,23 @@ impl PartialEq for Scene {
 /// Smallest wall segment length accepted (metres).
 pub const MIN_WALL_LENGTH: f64 = 1e-3;
 
+/// Limits of a scene (documented in docs/limits.md): every size a file can set is bounded, so
+/// nothing downstream allocates or loops in proportion to an unchecked number.
+/// Largest side of the rooms' bounding box (metres).
+pub const MAX_EXTENT: f64 = 200.0;
+/// Most walls (as given, and after splitting at openings).
+pub const MAX_WALLS: usize = 4096;
+/// Most openings.
+pub const MAX_OPENINGS: usize = 1024;
+/// Most furniture boxes.
+pub const MAX_BOXES: usize = 4096;
+/// Most rooms.
+pub const MAX_ROOMS: usize = 1024;
+/// Most custom materials.
+pub const MAX_MATERIALS: usize = 256;
+/// Largest scene file (bytes).
+pub const MAX_FILE_BYTES: u64 = 64 << 20;
+
 impl Scene {
     /// Builds and validates a scene from its parts.
     #[allow(clippy::too_many_arguments)]
@@ -264,10 +281,34 @@ impl Scene {
         Ok(s)
     }
 
-    /// Loads a scene JSON file.
+    /// Loads a scene JSON file. A file that is not UTF-8 text, or larger than
+    /// [`MAX_FILE_BYTES`], is a `SimError::Scene` naming it (not an I/O error).
     pub fn load(path: &Path) -> Result<Scene> {
-        let text = std::fs::read_to_string(path).map_err(|e| SimError::io(path, e))?;
-        Scene::from_json(&text, &path.display().to_string())
+        use std::io::Read;
+        let origin = path.display().to_string();
+        let f = std::fs::File::open(path).map_err(|e| SimError::io(path, e))?;
+        let mut bytes = Vec::new();
+        f.take(MAX_FILE_BYTES + 1)
+            .read_to_end(&mut bytes)
+            .map_err(|e| SimError::io(path, e))?;
+        if bytes.len() as u64 > MAX_FILE_BYTES {
+            return Err(SimError::scene(
+                origin,
+                "file",
+                format!("larger than {MAX_FILE_BYTES} bytes; expected a scene JSON file"),
+            ));
+        }
+        let text = String::from_utf8(bytes).map_err(|e| {
+            SimError::scene(
+                &origin,
+                "file",
+                format!(
+                    "not UTF-8 text (invalid byte at offset {}); expected a scene JSON file",
+                    e.utf8_error().valid_up_to()
+                ),
+            )
+        })?;
+        Scene::from_json(&text, &origin)
     }
 
     /// Serialises to pretty JSON.
@@ -302,11 +343,35 @@ impl Scene {
                 ),
             ));
         }
-        // Material table: built-ins, then custom ones (override by name).
+        for (field, n, max) in [
+            ("walls", self.walls.len(), MAX_WALLS),
+            ("openings", self.openings.len(), MAX_OPENINGS),
+            ("boxes", self.boxes.len(), MAX_BOXES),
+            ("rooms", self.rooms.len(), MAX_ROOMS),
+            ("materials", self.materials.len(), MAX_MATERIALS),
+        ] {
+            if n > max {
+                return Err(err(
+                    field.into(),
+                    format!("expected at most {max} entries, got {n}"),
+                ));
+            }
+        }
+        // Material table: built-ins, then custom ones (override a built-in by name; two
+        // custom materials of one name are an error, not "last wins").
         let mut table = builtin_materials();
         for (i, m) in self.materials.iter().enumerate() {
             m.check(&format!("materials[{i}]"))
                 .map_err(|(f, r)| err(f, r))?;
+            if let Some(j) = self.materials[..i].iter().position(|o| o.name == m.name) {
+                return Err(err(
+                    format!("materials[{i}].name"),
+                    format!(
+                        "`{}` is already the name of materials[{j}]; expected unique names",
+                        m.name
+                    ),
+                ));
+            }
             match table.iter().position(|t| t.name == m.name) {
                 Some(j) => table[j] = m.clone(),
                 None => table.push(m.clone()),
@@ -347,11 +412,48 @@ impl Scene {
                 hi[k] = hi[k].max(r.max[k]);
             }
         }
+        for k in 0..2 {
+            if hi[k] - lo[k] > MAX_EXTENT {
+                return Err(err(
+                    "rooms".into(),
+                    format!(
+                        "the rooms span {:.1} m in {}; expected at most {MAX_EXTENT} m",
+                        hi[k] - lo[k],
+                        ["x", "y"][k]
+                    ),
+                ));
+            }
+        }
+        for (j, b) in self.rooms.iter().enumerate() {
+            for (i, a) in self.rooms[..j].iter().enumerate() {
+                let w = a.max[0].min(b.max[0]) - a.min[0].max(b.min[0]);
+                let h = a.max[1].min(b.max[1]) - a.min[1].max(b.min[1]);
+                if w > 1e-6 && h > 1e-6 {
+                    return Err(err(
+                        format!("rooms[{j}]"),
+                        format!(
+                            "overlaps rooms[{i}] (`{}`) by {:.3} m x {:.3} m; expected rooms \
+                             that share at most an edge",
+                            a.name, w, h
+                        ),
+                    ));
+                }
+            }
+        }
         let tol = 1e-6;
         let inside = |p: &P2| {
             p[0] >= lo[0] - tol && p[0] <= hi[0] + tol && p[1] >= lo[1] - tol && p[1] <= hi[1] + tol
         };
         split_walls_at_openings(&mut self.walls, &self.openings);
+        if self.walls.len() > MAX_WALLS {
+            return Err(err(
+                "walls".into(),
+                format!(
+                    "expected at most {MAX_WALLS} wall pieces after splitting at the openings, got {}",
+                    self.walls.len()
+                ),
+            ));
+        }
         let mut wall = Vec::with_capacity(self.walls.len());
         for (i, w) in self.walls.iter().enumerate() {
             check_segment(&w.a, &w.b).map_err(|m| err(format!("walls[{i}]"), m))?;
@@ -379,6 +481,16 @@ impl Scene {
                 return Err(err(
                     format!("openings[{i}].height"),
                     format!("expected a height in (0, ceiling_height], got {}", o.height),
+                ));
+            }
+            if !self.walls.iter().any(|w| opening_on_wall(o, w)) {
+                return Err(err(
+                    format!("openings[{i}]"),
+                    format!(
+                        "{:?} - {:?} lies on no wall; expected an opening collinear with a wall \
+                         and within its extent (a door in a wall)",
+                        o.a, o.b
+                    ),
                 ));
             }
             opening.push(lookup(format!("openings[{i}].material"), &o.material)?);
@@ -513,6 +625,25 @@ fn split_walls_at_openings(walls: &mut Vec<Wall>, openings: &[Opening]) {
         }
         *walls = out;
     }
+}
+
+/// Whether opening `o` lies in wall `w`: both end points on the wall's line, and its extent
+/// meeting the wall's (overlapping it before the split, touching a jamb after it).
+fn opening_on_wall(o: &Opening, w: &Wall) -> bool {
+    let tol = 1e-6;
+    let d = geom::sub(w.b, w.a);
+    let len = geom::norm(d);
+    if len.is_nan() || len < MIN_WALL_LENGTH {
+        return false;
+    }
+    let u = geom::scale(d, 1.0 / len);
+    let off = |p: P2| geom::cross(u, geom::sub(p, w.a)).abs();
+    let at = |p: P2| geom::dot(u, geom::sub(p, w.a));
+    if off(o.a) > tol || off(o.b) > tol {
+        return false;
+    }
+    let (t0, t1) = (at(o.a).min(at(o.b)), at(o.a).max(at(o.b)));
+    t1 >= -tol && t0 <= len + tol
 }
 
 fn check_segment(a: &P2, b: &P2) -> std::result::Result<(), String> {
