@@ -63,7 +63,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (SavnError, FileNotFoundError, ValueError) as e:
+    except (SavnError, ValueError, OSError) as e:
+        # OSError: a missing input, an --out that is a folder, a full disk, no permission.
         print(f"savn: error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import re
 from dataclasses import dataclass, field
 from os import PathLike
 from pathlib import Path
@@ -251,7 +252,13 @@ def _parse_override(item: str) -> tuple[list[str], Any]:
         value = yaml.safe_load(raw) if raw.strip() else None
     except yaml.YAMLError as e:
         raise ConfigError(f"--set `{item}`: cannot parse value: {e}") from None
+    if isinstance(value, str) and _NUMBER.fullmatch(value.strip()):
+        # YAML 1.1 reads `1e9` (no dot) as a string; on the command line it means a number.
+        value = float(value)
     return path, value
+
+
+_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
 
 
 def from_dict(d: dict[str, Any]) -> Config:

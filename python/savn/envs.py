@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import json
+import threading
 from typing import Any
 
 import gymnasium as gym
@@ -23,7 +24,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
-from savn import ActionError, _sim
+from savn import ActionError, SavnError, _sim
 from savn.config import Config, env_value, load_config
 
 ACTIONS = ("stop", "move_forward", "turn_left", "turn_right")
@@ -82,16 +83,22 @@ class SavnVectorEnv(gym.vector.VectorEnv):
         episodes: str | None = None,
         overrides: tuple | list = (),
     ):
+        num_envs = count_arg("num_envs", num_envs)
         self.config = load_config(config, overrides)
         self.bank, _, keep = sound_inputs(self.config, env_value(self.config, "split"))
         self.classes = list(self.bank.classes)
         self._sim = _sim.BatchSim(
             self.config.env_json(),
-            int(num_envs),
+            num_envs,
             core_bank(self.config),
             keep,
             episodes=None if episodes is None else str(episodes),
+            sound_bank=self.bank.name,
+            sound_split=self.config.sounds.split,
         )
+        # One call at a time: a second thread stepping the same env gets a clear error, not
+        # PyO3's "Already borrowed".
+        self._busy = threading.Lock()
         self.num_envs = self._sim.num_envs
         obs = {s[0]: _sensor_space(*s) for s in self._sim.specs()}
         obs["target_class"] = spaces.Discrete(len(self.classes))
@@ -107,8 +114,31 @@ class SavnVectorEnv(gym.vector.VectorEnv):
         obs["target_class"] = info["target_class"].astype(np.int64)
         return obs
 
+    def _live(self):
+        if self._sim is None:
+            raise gym.error.ClosedEnvironmentError(
+                "SavnVectorEnv: the env is closed (close() was called); make a new one"
+            )
+        return self._sim
+
+    def _core(self):
+        """The Rust batch, held for one call: errors if the env is closed or busy."""
+        sim = self._live()
+        if not self._busy.acquire(blocking=False):
+            raise SavnError(
+                "SavnVectorEnv: called from two threads at once; an env is not thread-safe "
+                "(give each thread its own env, or a lock)"
+            )
+        return sim
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        obs, info = self._sim.reset(seed)
+        if seed is not None:
+            seed = count_arg("seed", seed, low=0, high=2**64 - 1)
+        sim = self._core()
+        try:
+            obs, info = sim.reset(seed)
+        finally:
+            self._busy.release()
         self._needs_reset = False
         return self._obs(obs, info), info
 
@@ -130,31 +160,37 @@ class SavnVectorEnv(gym.vector.VectorEnv):
         return np.ascontiguousarray(a, dtype=np.int64)
 
     def step(self, actions):
+        self._live()
         if self._needs_reset:
             raise gym.error.ResetNeeded("call reset() before step()")
         a = self.check_actions(actions)
-        obs, reward, terminated, truncated, info = self._sim.step(a)
+        sim = self._core()
+        try:
+            obs, reward, terminated, truncated, info = sim.step(a)
+        finally:
+            self._busy.release()
         return self._obs(obs, info), reward, terminated, truncated, info
 
     def episode(self, i: int) -> dict[str, Any]:
         """The episode env `i` is playing (sources, target, start, ...)."""
-        return json.loads(self._sim.episode_json(i))
+        return json.loads(self._live().episode_json(i))
 
     def scenes(self):
         """The scenes of this batch (`savn.scene.Scene`, with `.graph()`)."""
-        return self._sim.scenes()
+        return self._live().scenes()
 
     def get_state(self) -> str:
         """The batch's resumable state (JSON: episodes, poses, counters, RNG positions)."""
-        return self._sim.snapshot()
+        return self._live().snapshot()
 
     def set_state(self, state: str) -> None:
         """Continues exactly from a `get_state()` of an env of the same config and size; the
         next `step` gives what it would have given then."""
-        self._sim.restore(state)
+        self._live().restore(state)
         self._needs_reset = False
 
     def close_extras(self, **kwargs):
+        # Drops the Rust batch (its scenes, caches, thread pool and buffers) now, not at GC.
         self._sim = None
 
 
@@ -206,6 +242,32 @@ class SavnEnv(gym.Env):
     def graph(self) -> dict:
         """The current scene's graph: `positions` [n, 2] metres, `edges` [m, 2], `grid_size`."""
         return self.scene().graph()
+
+    def close(self):
+        """Releases the Rust batch (scenes, caches, threads); later calls raise
+        `gymnasium.error.ClosedEnvironmentError`."""
+        self._vec.close()
+        super().close()
+
+
+def count_arg(name: str, value, low: int = 1, high: int | None = None) -> int:
+    """An integer argument in [low, high] (bools and non-integral numbers rejected), or a
+    `SavnError` naming it: `num_envs=2.7` is an error, not 2; `-1` an error, not an
+    OverflowError."""
+    if high is None:
+        high = MAX_NUM_ENVS if name == "num_envs" else 2**63 - 1
+    ok = isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+    if not ok and isinstance(value, float | np.floating) and float(value).is_integer():
+        ok, value = True, int(value)
+    if not ok:
+        raise SavnError(f"`{name}`: expected an integer in {low}..={high}, got {value!r}")
+    if not low <= int(value) <= high:
+        raise SavnError(f"`{name}`: expected an integer in {low}..={high}, got {int(value)}")
+    return int(value)
+
+
+MAX_NUM_ENVS = 4096
+"""Most envs in one batch (the core's limit, docs/limits.md)."""
 
 
 def make_env(config=None, episodes=None, overrides=()) -> SavnEnv:

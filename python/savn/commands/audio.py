@@ -6,7 +6,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from savn.commands import add_scene_args
+from savn.commands import add_scene_args, positive_int
 
 
 def register(groups) -> None:
@@ -36,7 +36,7 @@ def register(groups) -> None:
         "stereo WAV). Prints the interaural lag and level per step.",
     )
     add_scene_args(p)
-    p.add_argument("--steps", type=int, default=8, help="steps to render (1 s each)")
+    p.add_argument("--steps", type=positive_int, default=8, help="steps to render (1 s each)")
     p.add_argument("--out", default="runs/listen/path.wav", help="output WAV")
     p.set_defaults(func=cmd_listen)
 
@@ -47,8 +47,8 @@ def register(groups) -> None:
         "(b) a numpy/scipy reference of the same work, (c) a full-tail shoebox RIR against "
         "pyroomacoustics' hybrid ISM(3) + ray tracing. Prints a table, writes JSON.",
     )
-    p.add_argument("--poses", type=int, default=32, help="distinct poses per batch")
-    p.add_argument("--iters", type=int, default=20, help="timed batches per configuration")
+    p.add_argument("--poses", type=positive_int, default=32, help="distinct poses per batch")
+    p.add_argument("--iters", type=positive_int, default=20, help="timed batches per configuration")
     p.add_argument("--ref-steps", type=int, default=20, help="steps timed for the numpy reference")
     p.add_argument("--no-pra", action="store_true", help="skip the pyroomacoustics comparison")
     p.add_argument("--out", default="runs/bench/audio.json", help="JSON results")

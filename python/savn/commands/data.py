@@ -96,7 +96,9 @@ def register(groups) -> None:
     )
     p.add_argument("--bank", default="synth", help="synth | esc50 | PATH (default synth)")
     p.add_argument("--out", default="sounds.png", help="PNG to write (default sounds.png)")
-    p.add_argument("--per-class", type=int, default=4, help="clips shown per class (default 4)")
+    p.add_argument(
+        "--per-class", type=positive_int, default=4, help="clips shown per class (default 4)"
+    )
     p.add_argument("--seed", type=int, default=0, help="which clips to show (seeded choice)")
     p.set_defaults(func=cmd_viz_sounds)
 

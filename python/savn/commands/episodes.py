@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from savn.commands import add_config_args, config_from_args
+from savn.commands import add_config_args, config_from_args, nonneg_int, positive_int
 
 
 def register(groups) -> None:
@@ -22,16 +22,18 @@ def register(groups) -> None:
     add_config_args(p)
     p.add_argument("--split", choices=["train", "val", "test"], default="train")
     p.add_argument(
-        "--num", type=int, default=None, help="number of episodes (default: episodes.num)"
+        "--num", type=positive_int, default=None, help="number of episodes (default: episodes.num)"
     )
-    p.add_argument("--sources", type=int, default=None, help="sources per episode (2 or 3 ...)")
+    p.add_argument(
+        "--sources", type=positive_int, default=None, help="sources per episode (2 or 3 ...)"
+    )
     p.add_argument("--seed", type=int, default=None, help="sampling seed (default: episodes.seed)")
     p.add_argument("--out", "-o", default=None, help="output file (.json.gz)")
     p.set_defaults(func=cmd_generate)
 
     p = ep.add_parser("show", help="summarise a dataset and print one episode")
     p.add_argument("path", help="dataset file (.json.gz)")
-    p.add_argument("--index", type=int, default=0, help="episode to print")
+    p.add_argument("--index", type=nonneg_int, default=0, help="episode to print")
     p.set_defaults(func=cmd_show)
 
     p = groups["viz"].add_parser(
@@ -42,11 +44,11 @@ def register(groups) -> None:
     )
     add_config_args(p)
     p.add_argument("--split", choices=["train", "val", "test"], default="train")
-    p.add_argument("--scene", type=int, default=0, help="scene index within the split")
+    p.add_argument("--scene", type=nonneg_int, default=0, help="scene index within the split")
     p.add_argument("--dataset", default=None, help="draw an episode of this dataset")
     p.add_argument(
         "--episode",
-        type=int,
+        type=nonneg_int,
         default=None,
         help="episode index in --dataset; without a dataset, the seed of the sampled episode",
     )
@@ -59,8 +61,8 @@ def register(groups) -> None:
         description="Step a batch of envs with random actions and report steps/s per thread count.",
     )
     add_config_args(p)
-    p.add_argument("--envs", type=int, default=16, help="envs in the batch")
-    p.add_argument("--steps", type=int, default=2000, help="batch steps per measurement")
+    p.add_argument("--envs", type=positive_int, default=16, help="envs in the batch")
+    p.add_argument("--steps", type=positive_int, default=2000, help="batch steps per measurement")
     p.add_argument("--threads", default="1,2", help="comma-separated thread counts")
     p.add_argument(
         "--sensors",
@@ -156,6 +158,11 @@ def cmd_viz_scene(args) -> int:
     if args.dataset:
         eps = episodes.load(args.dataset)["episodes"]
         if args.episode is not None:
+            if args.episode >= len(eps):
+                raise ValueError(
+                    f"--episode: expected an index in 0..{len(eps) - 1} of {args.dataset}, "
+                    f"got {args.episode}"
+                )
             episode = eps[args.episode]
         else:
             episode = next((e for e in eps if e["scene_id"] == scene.id), None)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from savn.commands import add_config_args
+from savn.commands import add_config_args, nonneg_int, positive_int
 
 
 def register(groups) -> None:
@@ -35,7 +35,9 @@ def register(groups) -> None:
         default=None,
         help=f"default: {' '.join(DEFAULT_AGENTS)}",
     )
-    p.add_argument("--episodes", type=int, default=None, help="test episodes (eval.episodes)")
+    p.add_argument(
+        "--episodes", type=positive_int, default=None, help="test episodes (eval.episodes)"
+    )
     p.add_argument("--out", "-o", required=True, help="output folder")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda[:N]")
     p.add_argument("--no-progress", action="store_true", help="no per-job progress bars")
@@ -97,10 +99,10 @@ def register(groups) -> None:
     )
     add_config_args(p)
     p.add_argument("--checkpoint", required=True, help="policy checkpoint or run directory")
-    p.add_argument("--episodes", type=int, default=20, help="test episodes to play")
+    p.add_argument("--episodes", type=positive_int, default=20, help="test episodes to play")
     p.add_argument("--split", choices=["train", "val", "test"], default="test")
     p.add_argument("--pairs", type=int, default=10, help="class sets to show (most frequent)")
-    p.add_argument("--max-points", type=int, default=3000, help="steps embedded at most")
+    p.add_argument("--max-points", type=positive_int, default=3000, help="steps embedded at most")
     p.add_argument("--out", "-o", default="tsne.png")
     p.add_argument("--json", default=None, help="also write the cluster scores as JSON")
     p.add_argument("--device", default="auto")
@@ -117,12 +119,12 @@ def register(groups) -> None:
     )
     add_config_args(p)
     p.add_argument("--checkpoint", required=True, help="policy checkpoint or run directory")
-    p.add_argument("--episode", type=int, default=0, help="episode id in the test set")
+    p.add_argument("--episode", type=nonneg_int, default=0, help="episode id in the test set")
     p.add_argument(
-        "--episodes", type=int, default=None, help="size of the test set (eval.episodes)"
+        "--episodes", type=positive_int, default=None, help="size of the test set (eval.episodes)"
     )
     p.add_argument("--split", choices=["train", "val", "test"], default="test")
-    p.add_argument("--max-steps", type=int, default=100, help="frames drawn at most")
+    p.add_argument("--max-steps", type=positive_int, default=100, help="frames drawn at most")
     p.add_argument("--greedy", action="store_true", help="argmax actions")
     p.add_argument("--out", "-o", default="episode", help="output stem (.gif, .png, .wav)")
     p.add_argument("--device", default="auto")

@@ -6,7 +6,7 @@ import json
 import time
 from pathlib import Path
 
-from savn.commands import add_config_args, config_from_args
+from savn.commands import add_config_args, config_from_args, positive_int
 
 SETTINGS = {
     # The report's four settings: (sources, sound split).
@@ -80,12 +80,12 @@ def register(groups) -> None:
         help="a baseline by name (learned agents: --checkpoint)",
     )
     p.add_argument("--split", choices=["train", "val", "test"], default=None)
-    p.add_argument("--episodes", type=int, default=None, help="episodes (eval.episodes)")
-    p.add_argument("--sources", type=int, default=None, help="sources per episode")
+    p.add_argument("--episodes", type=positive_int, default=None, help="episodes (eval.episodes)")
+    p.add_argument("--sources", type=positive_int, default=None, help="sources per episode")
     p.add_argument("--sounds", choices=["heard", "unheard"], default=None, help="sound split")
     p.add_argument("--seed", type=int, default=None, help="evaluation seed (eval.seed)")
     p.add_argument("--greedy", action="store_true", help="argmax actions (default: sampled)")
-    p.add_argument("--envs", type=int, default=None, help="parallel envs (eval.num_envs)")
+    p.add_argument("--envs", type=positive_int, default=None, help="parallel envs (eval.num_envs)")
     p.add_argument("--device", default="auto")
     p.add_argument("--json", default=None, help="summary JSON path")
     p.add_argument("--no-progress", action="store_true")
@@ -126,7 +126,7 @@ def register(groups) -> None:
     add_config_args(p)
     p.add_argument("--agent", choices=AGENTS, default="avnav-label")
     p.add_argument("--updates", type=int, default=3, help="measured updates (after 1 warm-up)")
-    p.add_argument("--envs", type=int, default=16)
+    p.add_argument("--envs", type=positive_int, default=16)
     p.add_argument("--device", default="auto")
     p.add_argument("--out", "-o", default="runs/bench/train.json")
     p.set_defaults(func=cmd_bench_train)

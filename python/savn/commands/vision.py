@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from savn.commands import add_scene_args
+from savn.commands import add_scene_args, positive_int
 
 
 def register(groups) -> None:
@@ -17,11 +17,13 @@ def register(groups) -> None:
     add_scene_args(p)
     p.add_argument("--start", type=int, default=None, help="start node (default 0)")
     p.add_argument("--goal", type=int, default=None, help="goal node (default: the farthest)")
-    p.add_argument("--width", type=int, default=128)
-    p.add_argument("--height", type=int, default=128)
+    p.add_argument("--width", type=positive_int, default=128)
+    p.add_argument("--height", type=positive_int, default=128)
     p.add_argument("--hfov", type=float, default=90.0, help="horizontal field of view, degrees")
     p.add_argument("--max-depth", type=float, default=10.0, help="depth colour range, metres")
-    p.add_argument("--max-frames", type=int, default=10, help="frames in the strip (evenly spaced)")
+    p.add_argument(
+        "--max-frames", type=positive_int, default=10, help="frames in the strip (evenly spaced)"
+    )
     p.add_argument("--out", type=Path, default=Path("view.png"), help="PNG strip to write")
     p.add_argument(
         "--frames-dir",

@@ -1,0 +1,274 @@
+"""Hostile and careless input (issue 14): datasets from elsewhere, bounded sizes, clear errors,
+closed and shared envs. Each test fails without the fix it names."""
+
+from __future__ import annotations
+
+import gzip
+import json
+import threading
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import savn
+from savn import _sim, cli, episodes
+from savn.config import load_config
+from savn.envs import SavnVectorEnv
+
+POSE = {"sensors": ["pose"]}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    """A small val dataset of the default config (2 sources, 0.5 m grid, synth/heard)."""
+    path = tmp_path_factory.mktemp("ds") / "val.json.gz"
+    episodes.generate(load_config(None), "val", 24, 3, path)
+    return path
+
+
+def _env(ds, env=None, sounds=None, n=2):
+    cfg = {"env": {"split": "val", **POSE, **(env or {})}}
+    if sounds:
+        cfg["sounds"] = sounds
+    return SavnVectorEnv(cfg, n, episodes=str(ds))
+
+
+def _edited(ds, tmp_path, edit, name="edited.json.gz"):
+    doc = json.loads(gzip.decompress(ds.read_bytes()))
+    edit(doc)
+    out = tmp_path / name
+    out.write_bytes(gzip.compress(json.dumps(doc).encode()))
+    return out
+
+
+# --- silent mismatches ----------------------------------------------------------------------
+
+
+def test_dataset_header_records_grid_and_fingerprint(dataset):
+    ds = episodes.load(dataset)
+    assert ds["grid_size"] == 0.5
+    assert len(ds["scene_fingerprint"]) == 16
+    _env(dataset).reset(seed=0)  # plays on the config it was made on
+
+
+def test_dataset_from_another_grid_is_rejected(dataset):
+    with pytest.raises(savn.DatasetError, match=r"0.5 m navigation grid.*nav.grid_size is 0.25"):
+        _env(dataset, {"nav": {"grid_size": 0.25, "agent_radius": 0.1}})
+
+
+def test_dataset_without_header_fields_is_still_checked_per_episode(dataset, tmp_path):
+    def strip(doc):
+        del doc["grid_size"], doc["scene_fingerprint"]
+
+    old = _edited(dataset, tmp_path, strip)
+    _env(old).reset(seed=0)  # files written before the fields existed still play
+    # ... but not on another grid: the sources no longer sit on their nodes.
+    with pytest.raises(savn.DatasetError, match=r"episodes\[\d+\].*(another grid|node)"):
+        _env(old, {"nav": {"grid_size": 0.25, "agent_radius": 0.1}})
+
+
+def test_dataset_fingerprint_mismatch_is_rejected(dataset, tmp_path):
+    bad = _edited(dataset, tmp_path, lambda d: d.update(scene_fingerprint="0" * 16))
+    with pytest.raises(savn.DatasetError, match="scene_fingerprint"):
+        _env(bad)
+
+
+@pytest.mark.parametrize(
+    "field, value, match",
+    [
+        ("geodesic_distance", 99.0, r"episodes\[3\].*geodesic_distance is 99"),
+        ("optimal_actions", 1, r"episodes\[3\].*optimal_actions is 1 but the graph gives"),
+    ],
+)
+def test_edited_metrics_fields_are_rejected(dataset, tmp_path, field, value, match):
+    bad = _edited(dataset, tmp_path, lambda d: d["episodes"][3].update({field: value}))
+    with pytest.raises(savn.DatasetError, match=match):
+        _env(bad)
+
+
+def test_source_off_its_node_is_rejected(dataset, tmp_path):
+    def move(doc):
+        doc["episodes"][5]["sources"][1]["position"][0] += 3.7
+
+    with pytest.raises(savn.DatasetError, match=r"episodes\[5\].*sources\[1\]"):
+        _env(_edited(dataset, tmp_path, move))
+
+
+def test_dataset_sound_split_and_bank_are_checked(dataset):
+    with pytest.raises(savn.DatasetError, match=r"split `heard`.*split `unheard`"):
+        _env(dataset, sounds={"split": "unheard"})
+
+
+def test_dataset_num_sources_is_checked(dataset):
+    with pytest.raises(savn.DatasetError, match=r"2 sources.*episode.num_sources is 3"):
+        _env(dataset, {"episode": {"num_sources": 3}})
+
+
+def test_ear_height_above_the_ceiling_is_an_error():
+    with pytest.raises(savn.ConfigError, match=r"audio.ear_height.*ceiling"):
+        savn.make_vector_env(
+            {"env": {"sensors": ["audio"], "audio": {"ear_height": 10.0}}}, num_envs=1
+        )
+
+
+# --- bounded input --------------------------------------------------------------------------
+
+
+def test_huge_scenes_raise_instead_of_aborting():
+    with pytest.raises(savn.SceneError, match=r"rooms.*at most 200"):
+        savn.scene.shoebox(1e5, 1e5, 3)
+    doc = json.loads(savn.scene.shoebox(4, 3, 2.5).to_json())
+    doc["rooms"][0]["max"] = [1e5, 3.0]
+    with pytest.raises(savn.SceneError, match="at most 200"):
+        savn.scene.from_json(json.dumps(doc))
+    with pytest.raises(savn.ConfigError, match=r"nav.grid_size.*grid cells"):
+        _sim.scene_shoebox(190, 190, 3, grid_size=0.05, agent_radius=0.02)
+    doc = json.loads(savn.scene.shoebox(4, 3, 2.5).to_json())
+    doc["boxes"] = [dict(label="b", min=[1, 1], max=[1.1, 1.1], height=1, material="wood")] * 5000
+    with pytest.raises(savn.SceneError, match=r"boxes.*at most 4096"):
+        savn.scene.from_json(json.dumps(doc))
+
+
+@pytest.mark.parametrize(
+    "n, match",
+    [(10**7, r"num_envs.*1..=4096.*10000000"), (-1, r"num_envs.*-1"), (2.7, r"num_envs.*2.7")],
+)
+def test_num_envs_out_of_range_names_the_field(n, match):
+    with pytest.raises(savn.SavnError, match=match):
+        savn.make_vector_env({"env": POSE}, num_envs=n)
+    bank = savn.envs.core_bank(load_config(None), with_clips=False)
+    if isinstance(n, int):  # the core's own check (no OverflowError from the conversion)
+        with pytest.raises(savn.SavnError, match="num_envs"):
+            _sim.BatchSim(json.dumps(POSE), n, bank, np.ones(400, dtype=bool))
+
+
+def test_render_many_and_audio_renderer_bound_their_output():
+    sc = savn.scene.shoebox(4, 3, 2.5)
+    cam = savn.vision.Renderer(sc, 64, 64)
+    z = np.zeros(10**6)
+    with pytest.raises(savn.VisionError, match=r"poses.*1000000 poses.*GiB"):
+        cam.render_many(z, z, z)
+    with pytest.raises(savn.VisionError, match="max_depth"):
+        savn.vision.render(sc, (1, 1, 1.5), 0.0, max_depth=-1)
+    clips = np.zeros((1, 16000), dtype=np.float32)
+    ar = _sim.AudioRenderer([sc], clips, config_json=json.dumps({"rays": 0, "ism_order": 0}))
+    one = np.zeros(1, dtype=np.uint32)
+    with pytest.raises(savn.SavnError, match=r"heading.*0..=3, got 7"):
+        ar.render(one, one, np.array([7], dtype=np.uint8), one[:, None], one[:, None], one)
+    with pytest.raises(savn.SavnError, match=r"heading.*0..=3, got 255"):
+        ar.rir(0, 0, 1, 255)
+
+
+# --- unclear errors -------------------------------------------------------------------------
+
+
+def test_set_accepts_exponent_numbers():
+    cfg = load_config(None, ["train.frames=1e9", "ppo.lr=3e-4"])
+    assert cfg.train.frames == 10**9 and isinstance(cfg.train.frames, int)
+    assert cfg.ppo.lr == 3e-4
+    with pytest.raises(savn.ConfigError, match=r"train.num_envs.*integer.*2.7"):
+        load_config(None, ["train.num_envs=2.7"])
+
+
+def _scene_doc():
+    return json.loads(savn.scene.shoebox(4, 3, 2.5).to_json())
+
+
+def test_scene_semantic_errors_name_the_field(tmp_path):
+    doc = _scene_doc()
+    doc["openings"] = [dict(a=[1.0, 1.0], b=[2.0, 1.0], height=2.0, material="wood")]
+    with pytest.raises(savn.SceneError, match=r"openings\[0\].*lies on no wall"):
+        savn.scene.from_json(json.dumps(doc))
+    doc = _scene_doc()
+    doc["openings"] = [dict(a=[1.0, 0.0], b=[2.0, 0.0], height=2.0, material="wood")]
+    savn.scene.from_json(json.dumps(doc))  # a door in the south wall is fine
+    doc = _scene_doc()
+    doc["materials"].append(dict(doc["materials"][0]))
+    with pytest.raises(savn.SceneError, match=r"materials\[1\].name.*already"):
+        savn.scene.from_json(json.dumps(doc))
+    doc = _scene_doc()
+    doc["rooms"].append(dict(doc["rooms"][0], name="twin", min=[1.0, 1.0]))
+    with pytest.raises(savn.SceneError, match=r"rooms\[1\].*overlaps rooms\[0\]"):
+        savn.scene.from_json(json.dumps(doc))
+    binary = tmp_path / "scene.json"
+    binary.write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(savn.SceneError, match="not UTF-8"):
+        savn.scene.load(binary)
+
+
+def test_nearest_node_rejects_nan():
+    sc = savn.scene.shoebox(4, 3, 2.5)
+    with pytest.raises(savn.SavnError, match=r"`x`.*finite"):
+        sc.nearest_node(float("nan"), 0.0)
+    assert sc.nearest_node(0.0, 0.0) == 0
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["episodes", "generate", "--num", "-5"],
+        ["listen", "--steps", "0"],
+        ["bench", "nav", "--steps", "0"],
+    ],
+)
+def test_cli_rejects_bad_counts_with_a_usage_error(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(argv)
+    assert e.value.code == 2
+    assert "expected an integer >= " in capsys.readouterr().err
+
+
+def test_cli_errors_are_messages_not_tracebacks(dataset, tmp_path, capsys):
+    rc = cli.main(["episodes", "generate", "--split", "val", "--num", "2", "--out", str(tmp_path)])
+    assert rc == 1
+    assert "savn: error:" in capsys.readouterr().err
+    rc = cli.main(["viz", "scene", "--split", "val", "--dataset", str(dataset), "--episode", "999"])
+    assert rc == 1
+    assert "--episode: expected an index in 0..23" in capsys.readouterr().err
+
+
+# --- closed and shared envs ----------------------------------------------------------------
+
+
+def test_step_after_close_is_a_clear_error():
+    env = savn.make_vector_env({"env": POSE}, num_envs=2)
+    env.reset(seed=0)
+    env.close()
+    with pytest.raises(gym.error.ClosedEnvironmentError, match="closed"):
+        env.step(np.zeros(2, dtype=np.int64))
+    with pytest.raises(gym.error.ClosedEnvironmentError):
+        env.reset(seed=0)
+    one = savn.make_env({"env": POSE})
+    one.reset(seed=0)
+    one.close()
+    assert one._vec._sim is None  # released, not left to the garbage collector
+    with pytest.raises(gym.error.ClosedEnvironmentError):
+        one.reset(seed=0)
+
+
+def test_one_env_from_several_threads_gives_a_clear_error():
+    env = savn.make_vector_env({"env": POSE}, num_envs=4)
+    env.reset(seed=0)
+    errors: list[BaseException] = []
+    barrier = threading.Barrier(3)
+
+    def work():
+        barrier.wait()
+        for _ in range(200):
+            try:
+                env.step(np.ones(4, dtype=np.int64))
+            except BaseException as e:  # noqa: BLE001
+                errors.append(e)
+
+    threads = [threading.Thread(target=work) for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert all(isinstance(e, savn.SavnError) and "two threads" in str(e) for e in errors), errors
+    # Deterministically: while one call holds the env, another gets the error.
+    assert env._busy.acquire(blocking=False)
+    with pytest.raises(savn.SavnError, match="two threads at once"):
+        env.step(np.ones(4, dtype=np.int64))
+    env._busy.release()
+    env.step(np.ones(4, dtype=np.int64))
