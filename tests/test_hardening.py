@@ -272,3 +272,14 @@ def test_one_env_from_several_threads_gives_a_clear_error():
         env.step(np.ones(4, dtype=np.int64))
     env._busy.release()
     env.step(np.ones(4, dtype=np.int64))
+
+
+def test_bench_soak_reports_rss_and_cache(tmp_path, capsys):
+    out = tmp_path / "soak.json"
+    argv = ["bench", "soak", "--steps", "60", "--every", "20", "--envs", "2", "--out", str(out)]
+    assert cli.main([*argv, "--set", "env.sensors=[pose]"]) == 0
+    res = json.loads(out.read_text())
+    assert [r["env_steps"] for r in res["reports"]] == [20, 40, 60]
+    assert all(r["rss_bytes"] > 0 for r in res["reports"])
+    assert res["cache_within_budget"]
+    assert "RSS drift" in capsys.readouterr().out

@@ -16,6 +16,7 @@ COMMAND_MODULES = [
     "savn.commands.audio",
     "savn.commands.train",
     "savn.commands.results",
+    "savn.commands.soak",
 ]
 
 GROUPS = {

@@ -1,0 +1,33 @@
+"""`savn bench soak`: memory over a long random-policy run."""
+
+from __future__ import annotations
+
+from savn.commands import add_config_args, config_from_args, nonneg_int, positive_int
+
+
+def register(groups) -> None:
+    p = groups["bench"].add_parser(
+        "soak",
+        help="RSS and RIR-cache size over a long random-policy run (memory must stay flat)",
+        description="Step a batch env with uniformly random actions for --steps env steps "
+        "(batch steps x --envs) and print resident memory and the RIR cache's size against its "
+        "budget every --every env steps; exits 1 with --check if RSS drifts more than 5 %% "
+        "after the first report or the cache exceeds its budget.",
+    )
+    add_config_args(p)
+    p.add_argument("--steps", type=positive_int, default=1_000_000, help="env steps in all")
+    p.add_argument("--every", type=positive_int, default=100_000, help="env steps per report")
+    p.add_argument("--envs", type=positive_int, default=16, help="envs in the batch")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="env and action seed")
+    p.add_argument("--check", action="store_true", help="exit 1 unless flat and within budget")
+    p.add_argument("--out", "-o", default="runs/bench/soak.json", help="JSON results")
+    p.set_defaults(func=cmd_soak)
+
+
+def cmd_soak(args) -> int:
+    from savn.bench import soak
+
+    res = soak.run(config_from_args(args), args.envs, args.steps, args.every, args.seed, args.out)
+    if args.check and (res["rss_drift_after_warmup"] > 0.05 or not res["cache_within_budget"]):
+        return 1
+    return 0
