@@ -283,3 +283,39 @@ def test_bench_soak_reports_rss_and_cache(tmp_path, capsys):
     assert all(r["rss_bytes"] > 0 for r in res["reports"])
     assert res["cache_within_budget"]
     assert "RSS drift" in capsys.readouterr().out
+
+
+LONG_CALL = r"""
+import json, sys
+import savn
+doc = json.loads(savn.scene.shoebox(190, 190, 3).to_json())
+mat = doc["walls"][0]["material"]
+doc["walls"] += [
+    dict(a=[5 + (i % 60) * 3.0, 5 + (i // 60) * 2.5], b=[5.5 + (i % 60) * 3.0, 5 + (i // 60) * 2.5],
+         height=2.0, material=mat)
+    for i in range(4000)
+]
+text = json.dumps(doc)
+print("go", flush=True)
+savn.scene.from_json(text, grid_size=0.2, agent_radius=0.05)  # ~900k cells x 4000 walls
+print("finished", flush=True)
+"""
+
+
+def test_ctrl_c_interrupts_a_long_core_call():
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    p = subprocess.Popen(
+        [sys.executable, "-c", LONG_CALL], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    assert p.stdout.readline().strip() == "go"
+    time.sleep(1.0)
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    assert "finished" not in out, "the call ended before the signal; make it longer"
+    assert "KeyboardInterrupt" in err, err[-2000:]
+    assert time.monotonic() - t0 < 60  # seconds under load; well under one on an idle core

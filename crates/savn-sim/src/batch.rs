@@ -813,6 +813,7 @@ pub fn episode_source(
     let origin = path.display().to_string();
     let eps = resolve_episodes(ds.episodes, scenes, &origin)?;
     eps.par_iter().enumerate().try_for_each(|(i, (si, ep))| {
+        crate::util::check_interrupt()?;
         verify_episode(ep, &scenes[*si])
             .map_err(|r| bad(format!("episodes[{i}] (episode {}): {r}", ep.episode_id)))
     })?;
@@ -963,6 +964,7 @@ pub fn sample_dataset(
     (0..num)
         .into_par_iter()
         .map(|k| {
+            crate::util::check_interrupt()?;
             let si = k % scenes.len();
             let e = &scenes[si];
             sample_episode(

@@ -44,6 +44,9 @@ pub enum SimError {
     /// An internal invariant failed (a bug in savn, not in the input).
     #[error("internal error: {0}")]
     Internal(String),
+    /// The call was interrupted (Ctrl-C) before it finished; nothing was written.
+    #[error("interrupted")]
+    Interrupted,
 }
 
 pub type Result<T, E = SimError> = std::result::Result<T, E>;

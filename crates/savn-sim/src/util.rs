@@ -56,3 +56,22 @@ pub fn hash_str(s: &str) -> u64 {
         (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
     })
 }
+
+static INTERRUPT: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Asks every long core call in this process to stop at its next [`check_interrupt`] (the
+/// Python bindings set it when Ctrl-C arrives during a long call, and clear it after).
+pub fn request_interrupt(on: bool) {
+    INTERRUPT.store(on, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// `Err(SimError::Interrupted)` once an interrupt was requested: long loops (graph building,
+/// dataset sampling and checks, multi-frame rendering) call it once per row, episode or frame.
+#[inline]
+pub fn check_interrupt() -> Result<()> {
+    if INTERRUPT.load(std::sync::atomic::Ordering::Relaxed) {
+        Err(SimError::Interrupted)
+    } else {
+        Ok(())
+    }
+}

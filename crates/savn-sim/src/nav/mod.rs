@@ -164,6 +164,7 @@ impl NavGraph {
         };
         let mut ok = vec![false; cols * rows];
         for rw in 0..rows {
+            crate::util::check_interrupt()?;
             for c in 0..cols {
                 ok[rw * cols + c] = fits(centre(c, rw));
             }
@@ -172,6 +173,7 @@ impl NavGraph {
         let mut east = vec![false; cols * rows];
         let mut north = vec![false; cols * rows];
         for rw in 0..rows {
+            crate::util::check_interrupt()?;
             for c in 0..cols {
                 let i = rw * cols + c;
                 if !ok[i] {

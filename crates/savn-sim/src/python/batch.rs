@@ -136,9 +136,9 @@ impl PyBatch {
         let keep = keep.as_slice()?.to_vec();
         let bank = bank.inner.clone();
         let sounds = sound_bank.as_deref().zip(sound_split.as_deref());
-        let batch = py
-            .detach(|| Batch::from_config(cfg, bank, &keep, episodes.as_deref(), sounds, num_envs))
-            .py_err()?;
+        let batch = super::run_long(py, || {
+            Batch::from_config(cfg, bank, &keep, episodes.as_deref(), sounds, num_envs)
+        })?;
         Ok(PyBatch {
             batch: Mutex::new(batch),
         })
@@ -330,7 +330,7 @@ fn outputs<'py>(py: Python<'py>, b: &mut Batch) -> PyResult<(Bound<'py, PyDict>,
 #[pyfunction]
 fn scene_set(py: Python<'_>, config_json: &str, split: &str) -> PyResult<Vec<PyScene>> {
     let cfg = EnvConfig::from_json(config_json).py_err()?;
-    let scenes = py.detach(|| build_scenes(&cfg, split)).py_err()?;
+    let scenes = super::run_long(py, || build_scenes(&cfg, split))?;
     Ok(scenes.into_iter().map(|inner| PyScene { inner }).collect())
 }
 
@@ -353,13 +353,12 @@ fn generate_dataset_file<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let cfg = EnvConfig::from_json(config_json).py_err()?;
     let pool = bank.inner.pool(keep.as_slice()?).py_err()?;
-    let counts = py
-        .detach(|| -> crate::Result<_> {
-            let ds = generate_dataset(&cfg, split, num, seed, &pool, &sound_bank, &sound_split)?;
-            ds.save(&path)?;
-            Ok(episodes_per_scene(&ds.episodes))
-        })
-        .py_err()?;
+    let counts = super::run_long(py, || -> crate::Result<_> {
+        let ds = generate_dataset(&cfg, split, num, seed, &pool, &sound_bank, &sound_split)?;
+        crate::util::check_interrupt()?; // nothing is written once interrupted
+        ds.save(&path)?;
+        Ok(episodes_per_scene(&ds.episodes))
+    })?;
     let d = PyDict::new(py);
     for (scene, c) in counts {
         d.set_item(scene, c)?;
@@ -384,16 +383,14 @@ fn sample_episodes_json(
 ) -> PyResult<String> {
     let cfg = EnvConfig::from_json(config_json).py_err()?;
     let pool = bank.inner.pool(keep.as_slice()?).py_err()?;
-    let eps = py
-        .detach(|| sample_episodes(&cfg, split, scene, num, seed, &pool))
-        .py_err()?;
+    let eps = super::run_long(py, || sample_episodes(&cfg, split, scene, num, seed, &pool))?;
     json(&eps)
 }
 
 /// Loads a dataset file; returns its JSON text (validated).
 #[pyfunction]
 fn load_dataset_json(py: Python<'_>, path: PathBuf) -> PyResult<String> {
-    let ds = py.detach(|| Dataset::load(&path)).py_err()?;
+    let ds = super::run_long(py, || Dataset::load(&path))?;
     json(&ds)
 }
 

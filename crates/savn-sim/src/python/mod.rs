@@ -11,7 +11,9 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use pyo3::create_exception;
-use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyValueError};
+use pyo3::exceptions::{
+    PyFileNotFoundError, PyKeyboardInterrupt, PyOSError, PyRuntimeError, PyValueError,
+};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -84,7 +86,66 @@ pub(crate) fn to_py(e: SimError) -> PyErr {
         }
         SimError::Io { .. } => PyOSError::new_err(msg),
         SimError::Internal(_) => InternalError::new_err(msg),
+        SimError::Interrupted => PyKeyboardInterrupt::new_err(msg),
     }
+}
+
+/// Runs long core work on a helper thread with the GIL released while this thread polls for
+/// signals every 50 ms, so Ctrl-C interrupts it: the core stops at its next
+/// `check_interrupt` and the signal handler's exception (KeyboardInterrupt) propagates. A
+/// panic in the work becomes `InternalError`, never a `PanicException`.
+pub(crate) fn run_long<T: Send>(
+    py: Python<'_>,
+    f: impl FnOnce() -> crate::Result<T> + Send,
+) -> PyResult<T> {
+    use std::sync::{Condvar, Mutex};
+    use std::time::Duration;
+    let slot: (Mutex<Option<crate::Result<T>>>, Condvar) = (Mutex::new(None), Condvar::new());
+    let wait = |timeout: Option<Duration>| -> Option<crate::Result<T>> {
+        let (m, cv) = &slot;
+        let mut g = m.lock().unwrap_or_else(|e| e.into_inner());
+        loop {
+            if let Some(r) = g.take() {
+                return Some(r);
+            }
+            match timeout {
+                Some(t) => {
+                    let (ng, res) = cv.wait_timeout(g, t).unwrap_or_else(|e| e.into_inner());
+                    g = ng;
+                    if res.timed_out() {
+                        return g.take();
+                    }
+                }
+                None => g = cv.wait(g).unwrap_or_else(|e| e.into_inner()),
+            }
+        }
+    };
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|p| {
+                let what = p
+                    .downcast_ref::<&str>()
+                    .map(|m| m.to_string())
+                    .or_else(|| p.downcast_ref::<String>().cloned())
+                    .unwrap_or_default();
+                Err(SimError::Internal(format!("panic in the core: {what}")))
+            });
+            let (m, cv) = &slot;
+            *m.lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+            cv.notify_all();
+        });
+        loop {
+            if let Some(r) = py.detach(|| wait(Some(Duration::from_millis(50)))) {
+                return r.py_err();
+            }
+            if let Err(e) = py.check_signals() {
+                crate::util::request_interrupt(true);
+                let _ = py.detach(|| wait(None));
+                crate::util::request_interrupt(false);
+                return Err(e);
+            }
+        }
+    })
 }
 
 /// Shorthand: core result -> Python result.
@@ -248,7 +309,9 @@ impl PyScene {
 
 #[pyfunction]
 #[pyo3(signature = (width, depth, height, absorption=0.2, scattering=0.0, grid_size=0.5, agent_radius=0.15))]
+#[allow(clippy::too_many_arguments)]
 fn scene_shoebox(
+    py: Python<'_>,
     width: f64,
     depth: f64,
     height: f64,
@@ -259,12 +322,13 @@ fn scene_shoebox(
 ) -> PyResult<PyScene> {
     let nav = nav_config(grid_size, agent_radius).py_err()?;
     let s = Scene::shoebox(width, depth, height, absorption, scattering).py_err()?;
-    PyScene::from_scene(s, &nav).py_err()
+    run_long(py, || PyScene::from_scene(s, &nav))
 }
 
 #[pyfunction]
 #[pyo3(signature = (kind, seed, id=None, grid_size=0.5, agent_radius=0.15))]
 fn scene_generate(
+    py: Python<'_>,
     kind: &str,
     seed: u64,
     id: Option<String>,
@@ -281,24 +345,33 @@ fn scene_generate(
         .py_err()?;
     let nav = nav_config(grid_size, agent_radius).py_err()?;
     let id = id.unwrap_or_else(|| format!("{kind}-{seed}"));
-    let s = generate(k, seed, &id).py_err()?;
-    PyScene::from_scene(s, &nav).py_err()
+    run_long(py, || PyScene::from_scene(generate(k, seed, &id)?, &nav))
 }
 
 #[pyfunction]
 #[pyo3(signature = (path, grid_size=0.5, agent_radius=0.15))]
-fn scene_load(path: PathBuf, grid_size: f64, agent_radius: f64) -> PyResult<PyScene> {
+fn scene_load(
+    py: Python<'_>,
+    path: PathBuf,
+    grid_size: f64,
+    agent_radius: f64,
+) -> PyResult<PyScene> {
     let nav = nav_config(grid_size, agent_radius).py_err()?;
-    let s = Scene::load(&path).py_err()?;
-    PyScene::from_scene(s, &nav).py_err()
+    run_long(py, || PyScene::from_scene(Scene::load(&path)?, &nav))
 }
 
 #[pyfunction]
 #[pyo3(signature = (text, grid_size=0.5, agent_radius=0.15))]
-fn scene_from_json(text: &str, grid_size: f64, agent_radius: f64) -> PyResult<PyScene> {
+fn scene_from_json(
+    py: Python<'_>,
+    text: &str,
+    grid_size: f64,
+    agent_radius: f64,
+) -> PyResult<PyScene> {
     let nav = nav_config(grid_size, agent_radius).py_err()?;
-    let s = Scene::from_json(text, "<string>").py_err()?;
-    PyScene::from_scene(s, &nav).py_err()
+    run_long(py, || {
+        PyScene::from_scene(Scene::from_json(text, "<string>")?, &nav)
+    })
 }
 
 #[pymodule]

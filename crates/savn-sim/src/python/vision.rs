@@ -230,9 +230,7 @@ impl PyRenderer {
             .collect();
         let n = cams.len();
         let Some(out) = out else {
-            let b = py
-                .detach(|| self.render_batch(&cams, num_threads))
-                .py_err()?;
+            let b = super::run_long(py, || self.render_batch(&cams, num_threads))?;
             return self.to_dict(py, b, Some(n));
         };
         let (h, w) = (self.renderer.config().height, self.renderer.config().width);
@@ -246,8 +244,7 @@ impl PyRenderer {
             semantic: semantic.as_slice_mut()?,
             material: material.as_slice_mut()?,
         };
-        py.detach(|| self.render_into(&cams, num_threads, &mut frame))
-            .py_err()?;
+        super::run_long(py, || self.render_into(&cams, num_threads, &mut frame))?;
         Ok(out)
     }
 

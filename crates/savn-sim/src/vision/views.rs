@@ -100,6 +100,7 @@ pub fn render_many(
         .try_for_each_init(
             RenderScratch::default,
             |scratch, ((((rgb, depth), semantic), material), cam)| {
+                crate::util::check_interrupt()?;
                 let mut frame = FrameMut {
                     rgb,
                     depth,
