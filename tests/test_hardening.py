@@ -319,3 +319,10 @@ def test_ctrl_c_interrupts_a_long_core_call():
     assert "finished" not in out, "the call ended before the signal; make it longer"
     assert "KeyboardInterrupt" in err, err[-2000:]
     assert time.monotonic() - t0 < 60  # seconds under load; well under one on an idle core
+
+
+@pytest.mark.parametrize("num", [-5, 0, 2.5, 3_000_000])
+def test_episode_counts_name_the_field(num, tmp_path):
+    with pytest.raises(savn.SavnError, match="`num`"):
+        episodes.generate(load_config(None), "val", num, 0, tmp_path / "x.json.gz")
+    assert not (tmp_path / "x.json.gz").exists()

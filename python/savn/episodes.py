@@ -12,7 +12,7 @@ from typing import Any
 
 from savn import _sim
 from savn.config import Config
-from savn.envs import core_bank, sound_inputs
+from savn.envs import core_bank, count_arg, sound_inputs
 
 
 def scene_set(cfg: Config, split: str) -> list:
@@ -23,7 +23,13 @@ def scene_set(cfg: Config, split: str) -> list:
 def _request(cfg: Config, split: str, num: int, seed: int) -> tuple:
     """The leading arguments of the core's samplers: config, split, count, seed, labels, pool."""
     _, _, keep = sound_inputs(cfg, split)
-    return (cfg.env_json(), split, int(num), int(seed), core_bank(cfg, with_clips=False), keep)
+    num = count_arg("num", num, 1, MAX_DATASET_EPISODES)
+    seed = count_arg("seed", seed, 0, 2**64 - 1)
+    return (cfg.env_json(), split, num, seed, core_bank(cfg, with_clips=False), keep)
+
+
+MAX_DATASET_EPISODES = 2_000_000
+"""Most episodes in one dataset (the core's limit, docs/limits.md)."""
 
 
 def generate(cfg: Config, split: str, num: int, seed: int, out: str | PathLike) -> dict[str, int]:
