@@ -36,6 +36,30 @@ fn point(name: &str, p: (f64, f64, f64)) -> crate::Result<[f64; 3]> {
     Ok(v)
 }
 
+/// A finite point within `MAX_EXTENT` metres of `scene`'s plan (and of its floor and ceiling):
+/// the acoustic paths of a point far outside any scene would only be huge delays.
+fn near(scene: &crate::scene::Scene, name: &str, v: [f64; 3]) -> crate::Result<[f64; 3]> {
+    let m = crate::scene::MAX_EXTENT;
+    let (lo, hi) = scene.bounds();
+    let ok = v[0] >= lo[0] - m
+        && v[0] <= hi[0] + m
+        && v[1] >= lo[1] - m
+        && v[1] <= hi[1] + m
+        && v[2] >= -m
+        && v[2] <= scene.ceiling_height + m;
+    if !ok {
+        return Err(SimError::argument(
+            name,
+            format!(
+                "{v:?} is more than {m} m outside scene `{}` ({lo:?} .. {hi:?}); expected a point \
+                 in or near the scene",
+                scene.id
+            ),
+        ));
+    }
+    Ok(v)
+}
+
 fn heading(name: &str, h: f64) -> crate::Result<f64> {
     if !h.is_finite() {
         return Err(SimError::argument(
@@ -59,8 +83,13 @@ fn acoustics_rir<'py>(
     config_json: Option<&str>,
 ) -> PyResult<Bound<'py, numpy::PyArray2<f32>>> {
     let cfg = audio_config(config_json).py_err()?;
-    let s = point("source_xyz", source_xyz).py_err()?;
-    let r = point("receiver_xyz", receiver_xyz).py_err()?;
+    let sc = &scene.inner.scene;
+    let s = point("source_xyz", source_xyz)
+        .and_then(|v| near(sc, "source_xyz", v))
+        .py_err()?;
+    let r = point("receiver_xyz", receiver_xyz)
+        .and_then(|v| near(sc, "receiver_xyz", v))
+        .py_err()?;
     let h = heading("heading_rad", heading_rad).py_err()?;
     let entry = scene.inner.clone();
     let out = py
@@ -101,9 +130,16 @@ fn acoustics_mix<'py>(
         .into_iter()
         .map(|r| [r[0], r[1], r[2]])
         .collect();
+    for (i, v) in srcs.iter().enumerate() {
+        point(&format!("sources_xyz[{i}]"), (v[0], v[1], v[2]))
+            .and_then(|v| near(&scene.inner.scene, &format!("sources_xyz[{i}]"), v))
+            .py_err()?;
+    }
     let clip_len = clips.shape()[1];
     let clip_data: Vec<f32> = clips.as_array().iter().copied().collect();
-    let r = point("receiver_xyz", receiver_xyz).py_err()?;
+    let r = point("receiver_xyz", receiver_xyz)
+        .and_then(|v| near(&scene.inner.scene, "receiver_xyz", v))
+        .py_err()?;
     let h = heading("heading_rad", heading_rad).py_err()?;
     let entry = scene.inner.clone();
     let out = py
@@ -151,7 +187,9 @@ fn acoustics_field<'py>(
     config_json: Option<&str>,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let cfg = audio_config(config_json).py_err()?;
-    let s = point("source_xyz", source_xyz).py_err()?;
+    let s = point("source_xyz", source_xyz)
+        .and_then(|v| near(&scene.inner.scene, "source_xyz", v))
+        .py_err()?;
     let entry = scene.inner.clone();
     let out = py.detach(|| energy_field(&entry, &cfg, s)).py_err()?;
     Ok(PyArray1::from_vec(py, out))
