@@ -183,6 +183,10 @@ def test_scene_semantic_errors_name_the_field(tmp_path):
     doc["openings"] = [dict(a=[1.0, 0.0], b=[2.0, 0.0], height=2.0, material="wood")]
     savn.scene.from_json(json.dumps(doc))  # a door in the south wall is fine
     doc = _scene_doc()
+    doc["openings"] = [dict(a=[0.0, 0.0], b=[4.0, 0.0], height=2.0, material="wood")]
+    arch = savn.scene.from_json(json.dumps(doc))  # an archway: the whole south wall
+    savn.scene.from_json(arch.to_json())  # ... loads back once the wall is split away
+    doc = _scene_doc()
     doc["materials"].append(dict(doc["materials"][0]))
     with pytest.raises(savn.SceneError, match=r"materials\[1\].name.*already"):
         savn.scene.from_json(json.dumps(doc))

@@ -483,12 +483,20 @@ impl Scene {
                     format!("expected a height in (0, ceiling_height], got {}", o.height),
                 ));
             }
-            if !self.walls.iter().any(|w| opening_on_wall(o, w)) {
+            // In a wall (collinear with a piece of it), or spanning a whole wall that the split
+            // removed (both ends on walls, e.g. an archway between two corners).
+            let touches = |p: P2| {
+                self.walls
+                    .iter()
+                    .any(|w| geom::point_segment_dist(p, w.a, w.b) <= tol)
+            };
+            if !(self.walls.iter().any(|w| opening_on_wall(o, w)) || (touches(o.a) && touches(o.b)))
+            {
                 return Err(err(
                     format!("openings[{i}]"),
                     format!(
-                        "{:?} - {:?} lies on no wall; expected an opening collinear with a wall \
-                         and within its extent (a door in a wall)",
+                        "{:?} - {:?} lies on no wall; expected an opening in a wall (collinear \
+                         with it, or with both ends on walls)",
                         o.a, o.b
                     ),
                 ));
