@@ -16,6 +16,7 @@ COMMAND_MODULES = [
     "savn.commands.audio",
     "savn.commands.train",
     "savn.commands.results",
+    "savn.commands.soak",
 ]
 
 GROUPS = {
@@ -63,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (SavnError, FileNotFoundError, ValueError) as e:
+    except (SavnError, ValueError, OSError) as e:
+        # OSError: a missing input, an --out that is a folder, a full disk, no permission.
         print(f"savn: error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
