@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from savn import _sim
+from savn import _sim, hrtf
 
 SAMPLE_RATE = 16000
 SPEED_OF_SOUND = 343.0
@@ -43,11 +43,15 @@ class AudioSettings:
     """Height of the agent's ears in metres (default 1.5)."""
     head_radius: float | None = None
     """Spherical head radius in metres (default 0.0875)."""
+    hrtf: str | None = None
+    """A measured head instead of the sphere: `"kemar"` (the `hrtf` extra, `savn.hrtf`)."""
     seed: int | None = None
     """Seed of the ray tracer and tail noise (default 0)."""
 
     def to_json(self) -> str | None:
         d = {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+        if "hrtf" in d:
+            d["hrtf"] = hrtf.table(d["hrtf"])
         return json.dumps(d) if d else None
 
 

@@ -27,7 +27,7 @@ from typing import Any
 
 import yaml
 
-from savn import _sim
+from savn import _sim, hrtf
 from savn._sim import ConfigError
 
 
@@ -158,7 +158,9 @@ class Config:
     run_dir: str = "runs/default"
 
     def env_json(self) -> str:
-        return json.dumps(self.env)
+        """The env section for the Rust core (a named head under `audio.hrtf` resolved to its
+        table, `savn.hrtf`)."""
+        return json.dumps(hrtf.resolve_env(self.env))
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -348,7 +350,7 @@ def validate(cfg: Config) -> None:
             f"{cfg.extractor.mask_max!r}"
         )
     # The Rust core checks the env section's types and ranges, naming the field.
-    _sim.check_env_config(json.dumps(cfg.env))
+    _sim.check_env_config(cfg.env_json())
 
 
 def _get(cfg: Config, key: str):

@@ -20,6 +20,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use rand::Rng;
 use realfft::RealFftPlanner;
+use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, SimError};
 use crate::scene::{BANDS_HZ, NUM_BANDS};
@@ -144,13 +145,162 @@ pub fn head_shadow(f: f64, theta: f64, head_radius: f64) -> f64 {
     ((1.0 + (alpha * x).powi(2)) / (1.0 + x * x)).sqrt()
 }
 
+/// A measured head (e.g. the MIT KEMAR set, loaded by `savn.hrtf`): per measured direction,
+/// each ear's delay re the head centre and its gain per octave band (diffuse-field
+/// equalised, so the mean over directions is 1 in every band).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HrtfTable {
+    /// Where the table comes from (for people).
+    pub name: String,
+    /// Directions in the head frame, degrees: [azimuth (0 front, 90 left), elevation (up)].
+    pub directions: Vec<[f64; 2]>,
+    /// Per direction: [left, right] ear delay re the head centre (seconds).
+    pub delays: Vec<[f64; 2]>,
+    /// Per direction: [left, right] ear amplitude gain per octave band (125 Hz - 8 kHz).
+    pub gains: Vec<[[f64; NUM_BANDS]; 2]>,
+}
+
+impl HrtfTable {
+    /// Checks sizes and values; errors name `field` (e.g. `audio.hrtf`) and the entry.
+    pub fn check(&self, field: &str) -> Result<()> {
+        let bad = |f: String, r: String| Err(SimError::config(format!("{field}.{f}"), r));
+        let n = self.directions.len();
+        if n < 3 {
+            return bad(
+                "directions".into(),
+                format!("expected at least 3 directions, got {n}"),
+            );
+        }
+        for (name, len) in [("delays", self.delays.len()), ("gains", self.gains.len())] {
+            if len != n {
+                return bad(
+                    name.into(),
+                    format!("expected one entry per direction ({n}), got {len}"),
+                );
+            }
+        }
+        for (i, d) in self.directions.iter().enumerate() {
+            if !(d[0].is_finite() && d[1].is_finite() && d[1].abs() <= 90.0) {
+                return bad(
+                    format!("directions[{i}]"),
+                    format!("expected [azimuth, elevation in [-90, 90]] degrees, got {d:?}"),
+                );
+            }
+        }
+        for (i, d) in self.delays.iter().enumerate() {
+            if !d.iter().all(|v| v.is_finite() && v.abs() < 0.005) {
+                return bad(
+                    format!("delays[{i}]"),
+                    format!("expected delays within 5 ms of the head centre, got {d:?}"),
+                );
+            }
+        }
+        for (i, g) in self.gains.iter().enumerate() {
+            if !g
+                .iter()
+                .flatten()
+                .all(|v| v.is_finite() && *v >= 0.0 && *v < 100.0)
+            {
+                return bad(format!("gains[{i}]"), "expected gains in [0, 100)".into());
+            }
+        }
+        Ok(())
+    }
+
+    /// Unit vectors of the directions in the head frame [front, left, up].
+    fn units(&self) -> Vec<P3> {
+        self.directions
+            .iter()
+            .map(|d| {
+                let (az, el) = (d[0].to_radians(), d[1].to_radians());
+                [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()]
+            })
+            .collect()
+    }
+}
+
+/// The head model of binaural rendering.
+#[derive(Clone, Debug)]
+pub enum Head {
+    /// A rigid sphere of this radius (m): Woodworth delays, Brown & Duda shadow.
+    Sphere(f64),
+    /// A measured head: delays and gains blended from the three nearest measured directions
+    /// (weights 1 / angle), so they change continuously with the direction.
+    Measured { table: HrtfTable, units: Vec<P3> },
+}
+
+/// Directions closer than this (radians) to a measured one take it alone.
+const HRTF_SNAP: f64 = 1e-6;
+
+impl Head {
+    pub fn measured(table: HrtfTable) -> Head {
+        let units = table.units();
+        Head::Measured { table, units }
+    }
+
+    /// Delay (s) and band gains of the (left, right) ears for an arrival from world direction
+    /// `dir` (unit, receiver to source) for a head facing `heading` (radians).
+    pub fn ears(&self, dir: P3, heading: f64) -> [(f64, [f64; NUM_BANDS]); 2] {
+        match self {
+            Head::Sphere(radius) => {
+                let c = cos_to_left_ear(dir, heading).clamp(-1.0, 1.0);
+                [c, -c].map(|cos_t| {
+                    let theta = cos_t.acos();
+                    (
+                        woodworth_delay(theta, *radius),
+                        std::array::from_fn(|b| head_shadow(BANDS_HZ[b], theta, *radius)),
+                    )
+                })
+            }
+            Head::Measured { table, units } => {
+                let front = [-heading.sin(), heading.cos()];
+                let left = [-heading.cos(), -heading.sin()];
+                let v = [
+                    dir[0] * front[0] + dir[1] * front[1],
+                    dir[0] * left[0] + dir[1] * left[1],
+                    dir[2],
+                ];
+                // The three nearest directions by angle.
+                let mut best = [(f64::INFINITY, 0usize); 3];
+                for (i, u) in units.iter().enumerate() {
+                    let dot = (u[0] * v[0] + u[1] * v[1] + u[2] * v[2]).clamp(-1.0, 1.0);
+                    let ang = dot.acos();
+                    if ang < best[2].0 {
+                        best[2] = (ang, i);
+                        best.sort_by(|a, b| a.0.total_cmp(&b.0));
+                    }
+                }
+                let w: [f64; 3] = if best[0].0 < HRTF_SNAP {
+                    [1.0, 0.0, 0.0]
+                } else {
+                    best.map(|(a, _)| 1.0 / a)
+                };
+                let wsum: f64 = w.iter().sum();
+                let ear = |e: usize| {
+                    let mut delay = 0.0;
+                    let mut g = [0.0; NUM_BANDS];
+                    for (&(_, i), &wi) in best.iter().zip(&w) {
+                        delay += wi / wsum * table.delays[i][e];
+                        for (gb, tb) in g.iter_mut().zip(&table.gains[i][e]) {
+                            *gb += wi / wsum * tb;
+                        }
+                    }
+                    (delay, g)
+                };
+                [ear(0), ear(1)]
+            }
+        }
+    }
+}
+
 /// Renders the discrete arrivals. `heading = None` -> one omni channel in `out[0]`; otherwise
-/// `out[0]` left and `out[1]` right ear.
+/// `out[0]` left and `out[1]` right ear, through `head`.
 pub fn render_arrivals(
     k: &BandKernels,
     arrivals: &[Arrival],
     heading: Option<f64>,
-    head_radius: f64,
+    head: &Head,
     fs: f64,
     out: &mut [Vec<f32>],
 ) {
@@ -158,14 +308,9 @@ pub fn render_arrivals(
         match heading {
             None => k.add(&mut out[0], a.delay * fs, &a.gain),
             Some(h) => {
-                let c = cos_to_left_ear(a.dir, h).clamp(-1.0, 1.0);
-                for (ear, cos_t) in [(0usize, c), (1, -c)] {
-                    let theta = cos_t.acos();
-                    let t = (a.delay + woodworth_delay(theta, head_radius)) * fs;
-                    let g: [f64; NUM_BANDS] = std::array::from_fn(|b| {
-                        a.gain[b] * head_shadow(BANDS_HZ[b], theta, head_radius)
-                    });
-                    k.add(&mut out[ear], t, &g);
+                for (ear, (delay, shadow)) in head.ears(a.dir, h).into_iter().enumerate() {
+                    let g: [f64; NUM_BANDS] = std::array::from_fn(|b| a.gain[b] * shadow[b]);
+                    k.add(&mut out[ear], (a.delay + delay) * fs, &g);
                 }
             }
         }
@@ -398,6 +543,74 @@ mod tests {
         let mut d = vec![0f32; 400];
         k.add(&mut d, 100.0, &[0.5; NUM_BANDS]);
         assert!((d[100] - 0.5).abs() < 1e-3 && d[99].abs() < 1e-3);
+    }
+
+    /// A table sampling the sphere itself every `step` degrees (azimuth and elevation).
+    fn sphere_table(step: f64) -> HrtfTable {
+        let sphere = Head::Sphere(0.0875);
+        let mut t = HrtfTable {
+            name: "sphere".into(),
+            directions: vec![],
+            delays: vec![],
+            gains: vec![],
+        };
+        let mut el = -90.0;
+        while el <= 90.0 {
+            let mut az = 0.0;
+            while az < 360.0 {
+                let (a, e) = (f64::to_radians(az), f64::to_radians(el));
+                // Head frame [front, left, up] -> world at heading 0 (front +y, left -x).
+                let dir = [-e.cos() * a.sin(), e.cos() * a.cos(), e.sin()];
+                let ears = sphere.ears(dir, 0.0);
+                t.directions.push([az, el]);
+                t.delays.push([ears[0].0, ears[1].0]);
+                t.gains.push([ears[0].1, ears[1].1]);
+                az += step;
+            }
+            el += step;
+        }
+        t
+    }
+
+    #[test]
+    fn a_measured_head_reproduces_the_head_it_measured() {
+        // A table of the sphere every 5 degrees, looked up anywhere (any heading): delays
+        // within 10 us and band gains within 1.5 dB of the sphere's own (the blend of the three
+        // nearest directions is continuous, its error that of interpolating over 5 degrees).
+        let table = sphere_table(5.0);
+        assert!(table.check("audio.hrtf").is_ok());
+        let (sphere, measured) = (Head::Sphere(0.0875), Head::measured(table));
+        let mut rng = rng_from(&[11]);
+        for _ in 0..500 {
+            let z: f64 = rng.random_range(-1.0..1.0);
+            let phi: f64 = rng.random_range(0.0..2.0 * PI);
+            let r = (1.0 - z * z).sqrt();
+            let dir = [r * phi.cos(), r * phi.sin(), z];
+            let h: f64 = rng.random_range(0.0..2.0 * PI);
+            let (a, b) = (sphere.ears(dir, h), measured.ears(dir, h));
+            for ear in 0..2 {
+                assert!(
+                    (a[ear].0 - b[ear].0).abs() < 10e-6,
+                    "{dir:?} {h}: {a:?} {b:?}"
+                );
+                for band in 0..NUM_BANDS {
+                    let db = 20.0 * (b[ear].1[band] / a[ear].1[band]).log10();
+                    assert!(db.abs() < 1.5, "{dir:?} {h} band {band}: {db} dB");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_bad_table_names_its_field() {
+        let mut t = sphere_table(30.0);
+        t.delays.pop();
+        let e = t.check("audio.hrtf").unwrap_err().to_string();
+        assert!(e.contains("audio.hrtf.delays"), "{e}");
+        let mut t = sphere_table(30.0);
+        t.gains[3][1][2] = f64::NAN;
+        let e = t.check("audio.hrtf").unwrap_err().to_string();
+        assert!(e.contains("audio.hrtf.gains[3]"), "{e}");
     }
 
     #[test]

@@ -19,12 +19,12 @@ use crate::scene::{Scene, NUM_BANDS};
 use crate::util::splitmix;
 
 use super::binaural::{
-    cos_to_left_ear, fade_out, render_arrivals, woodworth_delay, BandKernels, TailNoise,
+    cos_to_left_ear, fade_out, render_arrivals, woodworth_delay, BandKernels, Head, TailNoise,
 };
 use super::cache::{CacheStats, LruCache};
 use super::ism::{wall_visibility, ImageTree};
 use super::paths::{direct_arrivals, Arrival, EdgePaths, Geometry, P3};
-use super::raytrace::{trace, Histograms, TraceParams};
+use super::raytrace::{trace, Histograms, TraceParams, TRANSMIT_SPLIT};
 use super::{AudioConfig, SPEED_OF_SOUND};
 
 /// Acoustic view of one scene.
@@ -72,6 +72,7 @@ impl SourceTrace {
                 max_time: cfg.rir_seconds,
                 record_from: cfg.ism_order + 1,
                 seed: cfg.seed,
+                transmit_split: TRANSMIT_SPLIT,
             },
         );
         SourceTrace { tree, edges, hist }
@@ -123,13 +124,14 @@ pub fn render_tail(
 pub fn render_rir_with_tail(
     cfg: &AudioConfig,
     kernels: &BandKernels,
+    head: &Head,
     arrivals: &[Arrival],
     tail: &[Vec<f32>],
     heading: Option<f64>,
 ) -> Vec<Vec<f32>> {
     let fs = f64::from(cfg.sample_rate);
     let mut out = tail.to_vec();
-    render_arrivals(kernels, arrivals, heading, cfg.head_radius, fs, &mut out);
+    render_arrivals(kernels, arrivals, heading, head, fs, &mut out);
     for o in out.iter_mut() {
         fade_out(o, 0.1);
     }
@@ -150,7 +152,7 @@ pub fn render_rir(
 ) -> Vec<Vec<f32>> {
     let ch = if heading.is_some() { 2 } else { 1 };
     let tail = render_tail(cfg, noise, hist, receiver, ch, noise_offset);
-    render_rir_with_tail(cfg, kernels, arrivals, &tail, heading)
+    render_rir_with_tail(cfg, kernels, &cfg.head(), arrivals, &tail, heading)
 }
 
 /// Band kernels and tail noise for a config: pure functions of (rate, RIR length, seed).
@@ -361,6 +363,7 @@ pub struct AudioScratch {
 /// own cache budget. `Sync`: one engine serves every worker of its owner.
 pub struct Engine {
     pub cfg: AudioConfig,
+    head: Head,
     kernels: BandKernels,
     noise: TailNoise,
     pub plans: Plans,
@@ -401,6 +404,7 @@ impl Engine {
         let (kernels, noise) = tables(cfg)?;
         Ok(Engine {
             cfg: cfg.clone(),
+            head: cfg.head(),
             kernels,
             noise,
             plans: Plans::new(WAVE_LEN, cfg.rir_len()),
@@ -505,6 +509,7 @@ impl Engine {
         let mut out = render_rir_with_tail(
             &self.cfg,
             &self.kernels,
+            &self.head,
             &pair.arrivals,
             &pair.tail,
             heading,

@@ -14,8 +14,9 @@
 //! - [`engine`]: the [`Engine`] an owner builds over its scenes and bank: cached traces,
 //!   RIRs and per-step audio (the `audio`, `audio_target`, `waveform` sensors render through it).
 //!
-//! Not yet implemented: the optional measured-HRTF path (MIT KEMAR from the `slab` package)
-//! behind a config switch; binaural rendering always uses the spherical-head model.
+//! Binaural rendering uses the spherical-head model unless `audio.hrtf` holds a measured
+//! head ([`binaural::HrtfTable`], the MIT KEMAR set as `savn.hrtf` reads it from the `slab`
+//! package): then each arrival's ear delays and band gains come from the measured directions.
 //!
 //! Conventions: speed of sound 343 m/s, discrete arrival amplitude 1/r (r in metres, clamped at
 //! [`MIN_DISTANCE`]), energy histograms in the same units (sum of squared samples per bin).
@@ -30,6 +31,8 @@ pub mod raytrace;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, SimError};
+
+pub use binaural::{Head, HrtfTable};
 
 pub use engine::{AudioOutput, Engine, Listener, Mixture, PoseRequest, RirRequest};
 
@@ -63,6 +66,8 @@ pub struct AudioConfig {
     pub binaural: bool,
     /// Head radius of the spherical head model (metres).
     pub head_radius: f64,
+    /// A measured head instead of the spherical one (None: the sphere of `head_radius`).
+    pub hrtf: Option<HrtfTable>,
     /// Byte budget of the RIR cache (traces and RIR spectra); must be > 0.
     pub cache_bytes: u64,
     /// Seed of the ray tracer and tail noise (results are a pure function of it and the scene).
@@ -81,6 +86,7 @@ impl Default for AudioConfig {
             ear_height: 1.5,
             binaural: true,
             head_radius: 0.0875,
+            hrtf: None,
             cache_bytes: 1 << 30,
             seed: 0,
         }
@@ -151,6 +157,9 @@ impl AudioConfig {
                 ),
             );
         }
+        if let Some(t) = &self.hrtf {
+            t.check("audio.hrtf")?;
+        }
         if self.cache_bytes == 0 {
             return bad(
                 "cache_bytes",
@@ -158,6 +167,14 @@ impl AudioConfig {
             );
         }
         Ok(())
+    }
+
+    /// The head model binaural rendering uses.
+    pub fn head(&self) -> Head {
+        match &self.hrtf {
+            Some(t) => Head::measured(t.clone()),
+            None => Head::Sphere(self.head_radius),
+        }
     }
 
     /// RIR length in samples.
