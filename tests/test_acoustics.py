@@ -3,6 +3,7 @@ numpy/scipy implementation of the spectrogram recipe (issue #3)."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import numpy as np
@@ -45,6 +46,57 @@ def test_shoebox_rt60_between_eyring_and_pyroomacoustics():
     reference = _pyroomacoustics_rt60(src, rcv)
     for t in (t20, t30):
         assert 0.9 * eyring <= t <= 1.1 * max(reference, eyring), (t20, t30, eyring, reference)
+
+
+BANDS = (125, 250, 500, 1000, 2000, 4000, 8000)
+ONE_OCTAVE = [0.6, 0.6, 0.6, 0.06, 0.6, 0.6, 0.6]
+
+
+def _octave_t30(h, fc) -> float:
+    """T30 of `h` in the octave band around `fc`: one analysis filter for every RIR compared,
+    a zero-phase 4th-order Butterworth band-pass between fc / sqrt 2 and fc sqrt 2 (run
+    forwards and backwards, so 8th order in magnitude)."""
+    from scipy.signal import butter, sosfiltfilt
+
+    sos = butter(4, [fc / np.sqrt(2), fc * np.sqrt(2)], btype="band", fs=FS, output="sos")
+    return acoustics.rt60(sosfiltfilt(sos, np.asarray(h, dtype=np.float64)), decay_db=30)
+
+
+def test_one_reverberant_octave_t30_matches_pyroomacoustics():
+    # Issue 9, defect 7: a shoebox that reverberates in one octave only (absorption 0.06 at
+    # 1 kHz, 0.6 elsewhere). savn's RIR and pyroomacoustics' hybrid ISM(3) + ray tracing of the
+    # same room, both analysed by the same octave filter, read the same T30 within 15 % at 1 kHz
+    # and in its neighbours (where the old tail masks, spreading 1 kHz over two octaves, read
+    # 3.35 s against 1.19 s at 500 Hz).
+    pra = pytest.importorskip("pyroomacoustics")
+    pytest.importorskip("scipy")
+    dims, src, rcv = (6.0, 5.0, 3.0), (2.0, 1.5, 1.5), (4.5, 3.5, 1.2)
+    d = json.loads(scene.shoebox(*dims).to_json())
+    d["materials"][0]["absorption"] = ONE_OCTAVE
+    d["materials"][0]["scattering"] = [0.0] * 7
+    ours = _omni(scene.from_json(json.dumps(d)), src, rcv, seconds=3.0, rays=20000)
+    room = pra.ShoeBox(
+        list(dims),
+        fs=FS,
+        materials=pra.Material(
+            energy_absorption={"coeffs": ONE_OCTAVE, "center_freqs": list(BANDS)},
+            scattering=0.0,
+        ),
+        max_order=3,
+        air_absorption=True,
+    )
+    room.set_ray_tracing(n_rays=20000, receiver_radius=0.5)
+    room.add_source(list(src))
+    room.add_microphone(list(rcv))
+    room.compute_rir()
+    theirs = np.asarray(room.rir[0][0])
+    report = []
+    ok = True
+    for fc in (500, 1000, 2000):
+        a, b = _octave_t30(ours, fc), _octave_t30(theirs, fc)
+        ok &= abs(a / b - 1) <= 0.15
+        report.append(f"{fc} Hz: savn {a:.2f} s, pyroomacoustics {b:.2f} s")
+    assert ok, "; ".join(report)
 
 
 def test_rt60_moves_the_right_way():
@@ -113,6 +165,47 @@ def test_source_on_the_left_ear_earlier_and_louder_and_turning_swaps():
     ahead = acoustics.rir(room, (20.0, 23.0, 1.5), rcv, 0.0, seconds=0.1, rays=0)
     assert abs(_lag_ms(ahead[0], ahead[1])) < 0.02
     np.testing.assert_allclose(ahead[0], ahead[1], atol=1e-6)
+
+
+def test_measured_head_itd_follows_kemar_and_the_sphere_woodworth():
+    # The `hrtf` extra: with audio.hrtf = kemar each arrival's ITD comes from the MIT KEMAR
+    # set. ITDs measured on rendered RIRs (free field, 3 m, azimuths to the left): the sphere
+    # within 20 us of Woodworth's (a/c)(theta + sin theta), the KEMAR head within 20 us of the
+    # KEMAR data's own broadband ITD at that azimuth (20 us: a third of a sample at 16 kHz,
+    # what the cross-correlation of band-limited ears resolves).
+    if importlib.util.find_spec("slab") is None:
+        pytest.skip("slab (the hrtf extra) is not installed")
+    from savn import hrtf
+
+    dirs, irs, fs = hrtf.kemar_hrirs()
+    room = _anechoic()
+    rcv = (20.0, 20.0, 1.5)
+    kemar = acoustics.AudioSettings(hrtf="kemar")
+    report, ok = [], True
+    for deg in (30, 45, 60, 90):
+        t = np.radians(deg)
+        src = (20.0 - 3.0 * np.sin(t), 20.0 + 3.0 * np.cos(t), 1.5)
+        sphere = acoustics.rir(room, src, rcv, 0.0, seconds=0.1, rays=0)
+        measured = acoustics.rir(room, src, rcv, 0.0, seconds=0.1, rays=0, settings=kemar)
+        it_sphere = _lag_ms(sphere[0], sphere[1]) * 1000
+        it_kemar = _lag_ms(measured[0], measured[1]) * 1000
+        woodworth = 0.0875 / C * (t + np.sin(t)) * 1e6
+        i = int(np.argmin(np.abs(dirs[:, 0] - deg) + np.abs(dirs[:, 1])))
+        data = hrtf.broadband_itd(irs[i], fs) * 1e6
+        ok &= abs(it_sphere - woodworth) <= 20 and abs(it_kemar - data) <= 20
+        report.append(
+            f"{deg} deg: sphere {it_sphere:.0f} us, Woodworth {woodworth:.0f} us, "
+            f"KEMAR head {it_kemar:.0f} us, KEMAR data {data:.0f} us"
+        )
+    print("\n".join(report))
+    assert ok, "; ".join(report)
+    # The measured head keeps the level of the sphere's within a few dB straight ahead.
+    ahead = (20.0, 23.0, 1.5)
+    e = [
+        float(np.sum(acoustics.rir(room, ahead, rcv, 0.0, seconds=0.1, rays=0, **k)[0] ** 2))
+        for k in ({}, {"settings": kemar})
+    ]
+    assert abs(10 * np.log10(e[1] / e[0])) < 6, e
 
 
 # ---------------------------------------------------------------- occlusion and diffraction

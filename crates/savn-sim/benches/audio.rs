@@ -5,6 +5,8 @@ use std::sync::Arc;
 use criterion::{criterion_group, criterion_main, Criterion};
 use savn_sim::acoustics::binaural::{BandKernels, TailNoise};
 use savn_sim::acoustics::engine::{render_rir, rir_points, SceneAcoustics, SourceTrace};
+use savn_sim::acoustics::paths::Geometry;
+use savn_sim::acoustics::raytrace::{trace, TraceParams, TRANSMIT_SPLIT};
 use savn_sim::acoustics::{AudioConfig, AudioOutput, Engine, Listener, Mixture};
 use savn_sim::dsp::{Plans, SPEC_LEN, WAVE_LEN};
 use savn_sim::episode::Source;
@@ -198,5 +200,77 @@ fn bench_uncached_pose(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_audio, bench_uncached_pose);
+/// What issue 9's second pass costs, each against its same-run reference: the per-source
+/// trace of a generated apartment with and without rays sent through walls (defect 5), and one
+/// env's cached step audio at the old (0.5 s) and the current default RIR length (defect 8),
+/// whose convolution length it sets.
+fn bench_issue9_cost(c: &mut Criterion) {
+    let scene = generate(LayoutKind::Apartment, 0, "bench").unwrap();
+    let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
+    let cfg = AudioConfig::default();
+    let receivers: Vec<[f64; 3]> = (0..graph.num_nodes() as u32)
+        .map(|k| {
+            let p = graph.position(k);
+            [p[0], p[1], cfg.ear_height]
+        })
+        .collect();
+    let g = Geometry::new(&scene);
+    let source = Source::on_node(&graph, 3, 1.5, 0, 0).position;
+    let mut grp = c.benchmark_group("issue9_cost");
+    grp.sample_size(10);
+    for split in [0.0, TRANSMIT_SPLIT] {
+        let p = TraceParams {
+            rays: cfg.rays,
+            radius: cfg.receiver_radius,
+            bin_s: cfg.hist_bin,
+            max_time: cfg.rir_seconds,
+            record_from: cfg.ism_order + 1,
+            seed: cfg.seed,
+            transmit_split: split,
+        };
+        grp.bench_function(format!("trace_apartment_split_{split}"), |b| {
+            b.iter(|| trace(&g, source, &receivers, &p))
+        });
+    }
+    let entry = Arc::new(SceneEntry { scene, graph });
+    let clips: Vec<f32> = (0..2 * WAVE_LEN)
+        .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
+        .collect();
+    let bank = Arc::new(ClipBank::new(clips, WAVE_LEN, &[0, 1], 2, 16000).unwrap());
+    for rir_seconds in [0.5, cfg.rir_seconds] {
+        let c2 = AudioConfig {
+            rir_seconds,
+            ..AudioConfig::default()
+        };
+        let engine = Engine::new(&c2, vec![entry.clone()], bank.clone()).unwrap();
+        let src = |node: u32, clip: u32| Source::on_node(&entry.graph, node, 1.5, clip, clip);
+        let sources = vec![src(3, 0), src(40, 1)];
+        let listener = Listener {
+            scene: 0,
+            sources: &sources,
+            target: 0,
+            node: 20,
+            heading: 1,
+        };
+        let mut scratch = engine.scratch();
+        let mut spec = vec![0f32; 2 * SPEC_LEN];
+        let out = AudioOutput::Spectrogram(Mixture::All);
+        engine
+            .render(&listener, out, &mut scratch, &mut spec)
+            .unwrap();
+        grp.bench_function(
+            format!("step_audio_2_sources_cached_rir_{rir_seconds}s"),
+            |b| {
+                b.iter(|| {
+                    engine
+                        .render(&listener, out, &mut scratch, &mut spec)
+                        .unwrap()
+                })
+            },
+        );
+    }
+    grp.finish();
+}
+
+criterion_group!(benches, bench_audio, bench_uncached_pose, bench_issue9_cost);
 criterion_main!(benches);

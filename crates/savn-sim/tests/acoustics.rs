@@ -314,11 +314,11 @@ fn two_batches_share_no_cache() {
 
 // ------------------------------------------------------------------ no sound through walls
 
-use savn_sim::acoustics::binaural::BandKernels;
-use savn_sim::acoustics::engine::{SceneAcoustics, SourceTrace};
+use savn_sim::acoustics::binaural::{BandKernels, TailNoise};
+use savn_sim::acoustics::engine::{render_rir, render_rir_with_tail, SceneAcoustics, SourceTrace};
 use savn_sim::acoustics::paths::{air_gain, transmission_db, Geometry};
 use savn_sim::acoustics::MIN_DISTANCE;
-use savn_sim::scene::{builtin_materials, Opening, Room, RoomType, Wall, NUM_BANDS};
+use savn_sim::scene::{builtin_materials, Material, Opening, Room, RoomType, Wall, NUM_BANDS};
 
 fn wall(a: [f64; 2], b: [f64; 2], h: f64, m: &str) -> Wall {
     Wall {
@@ -390,8 +390,39 @@ fn transmitted_energy(src: [f64; 3], rcv: [f64; 3], tl_mean: f64) -> f64 {
     energy(&out)
 }
 
+/// Energies of the RIRs from `src` to each of `rcvs` (omni, the engine's rendering): (the
+/// discrete arrivals alone, the whole RIR).
+fn rir_energies(
+    scene: &Scene,
+    cfg: &AudioConfig,
+    src: [f64; 3],
+    rcvs: &[[f64; 3]],
+) -> Vec<(f64, f64)> {
+    let sa = SceneAcoustics::new(scene, rcvs.to_vec());
+    let tr = SourceTrace::new(&sa, cfg, src);
+    let kernels = BandKernels::new(16000.0);
+    let noise = TailNoise::new(2 * cfg.rir_len(), 16000.0, cfg.seed).unwrap();
+    let none = vec![vec![0f32; cfg.rir_len()]];
+    rcvs.iter()
+        .enumerate()
+        .map(|(i, &r)| {
+            let arr = tr.arrivals(&sa, r);
+            let disc = render_rir_with_tail(cfg, &kernels, &cfg.head(), &arr, &none, None);
+            let all = render_rir(cfg, &kernels, &noise, &arr, &tr.hist, i, None, 0);
+            (energy(&disc[0]), energy(&all[0]))
+        })
+        .collect()
+}
+
 #[test]
 fn closed_divider_passes_only_the_transmitted_sound() {
+    // Behind a solid wall a receiver hears the direct sound through it (the straight ray,
+    // `transmitted_energy`) and the reverberant field sent through it (issue 9, defect 5),
+    // which is diffuse in the receiving room: about the same at every receiver of it. A leak
+    // (defects 1 and 2) shows near the wall, at the source's mirror image and at the
+    // junctions as tens of dB more. Discrete arrivals (direct, diffracted, image sources) are
+    // held to the straight ray alone; the whole RIR to the straight ray plus the reverberant
+    // transmitted energy measured at reference receivers >= 1 m from every wall of room b.
     let tl = builtin_materials()
         .iter()
         .find(|m| m.name == "plaster")
@@ -410,24 +441,172 @@ fn closed_divider_passes_only_the_transmitted_sound() {
         cases.push(([4.0 - dx, 4.0 - dy, 1.5], [4.0 + dx, 4.0 - dy, 1.5]));
         cases.push(([4.0 - dy, dx, 1.5], [4.0 + dx, dy, 1.5]));
     }
+    let refs = [
+        [5.0, 1.0, 1.5],
+        [7.0, 1.0, 1.5],
+        [5.0, 3.0, 1.5],
+        [7.0, 3.0, 1.5],
+        [6.0, 2.0, 1.5],
+    ];
     let mut bad = Vec::new();
     for split in [false, true] {
         let scene = closed_divider(split);
         for &(s, r) in &cases {
-            let h = rir_points(&scene, &cfg, s, r, None).unwrap();
-            let d = ((s[0] - r[0]).powi(2) + (s[1] - r[1]).powi(2)).sqrt();
-            let early_end = ((d / SPEED_OF_SOUND + 0.05) * 16000.0) as usize;
+            let mut rcvs = vec![r];
+            rcvs.extend(refs);
+            let e = rir_energies(&scene, &cfg, s, &rcvs);
+            let mut diffuse: Vec<f64> = refs
+                .iter()
+                .zip(&e[1..])
+                .map(|(&q, &(_, all))| all - transmitted_energy(s, q, tl))
+                .collect();
+            diffuse.sort_by(f64::total_cmp);
             let want = transmitted_energy(s, r, tl);
-            let early = 10.0 * (energy(&h[0][..early_end]) / want).log10();
-            let total = 10.0 * (energy(&h[0]) / want).log10();
+            let early = 10.0 * (e[0].0 / want).log10();
+            let total = 10.0 * (e[0].1 / (want + diffuse[2].max(0.0))).log10();
             if early.abs() > 3.0 || total.abs() > 3.0 {
                 bad.push(format!(
-                    "split {split} src {s:?} rcv {r:?}: early {early:+.1} dB, total {total:+.1} dB"
+                    "split {split} src {s:?} rcv {r:?}: discrete {early:+.1} dB re the straight \
+                     ray, total {total:+.1} dB re straight + diffuse"
                 ));
             }
         }
     }
     assert!(bad.is_empty(), "re transmission only:\n{}", bad.join("\n"));
+}
+
+// ------------------------------------------------------------------ sound into the next room
+
+/// Two closed rooms, a (4 x 4 m) and b (5 x 4 m), 2.8 m high, sharing one wall at x = 4 of
+/// area S = 11.2 m2 and sound reduction index R (`transmission_db` of a 40 dB mean). Every
+/// surface absorbs 0.2 and scatters 0.5, so both fields are diffuse.
+fn two_closed_rooms() -> Scene {
+    let h = 2.8;
+    let m = Material {
+        name: "diffuse".into(),
+        absorption: [0.2; NUM_BANDS],
+        scattering: [0.5; NUM_BANDS],
+        transmission_db: 40.0,
+        color: [200, 200, 200],
+    };
+    let walls = vec![
+        wall([0.0, 0.0], [9.0, 0.0], h, "diffuse"),
+        wall([9.0, 0.0], [9.0, 4.0], h, "diffuse"),
+        wall([9.0, 4.0], [0.0, 4.0], h, "diffuse"),
+        wall([0.0, 4.0], [0.0, 0.0], h, "diffuse"),
+        wall([4.0, 0.0], [4.0, 4.0], h, "diffuse"),
+    ];
+    let mut rooms = vec![
+        room("a", [0.0, 0.0], [4.0, 4.0]),
+        room("b", [4.0, 0.0], [9.0, 4.0]),
+    ];
+    for r in &mut rooms {
+        r.floor_material = "diffuse".into();
+    }
+    Scene::new(
+        "two-rooms",
+        "custom",
+        h,
+        "diffuse",
+        walls,
+        vec![],
+        vec![],
+        rooms,
+        vec![m],
+    )
+    .unwrap()
+}
+
+/// Per band, the mean energy (discrete arrivals plus ray-traced tail, squared-sample units)
+/// over `rcvs`, and the mean energy decay per histogram bin.
+fn band_energies(
+    sa: &SceneAcoustics,
+    tr: &SourceTrace,
+    rcvs: std::ops::Range<usize>,
+) -> ([f64; NUM_BANDS], Vec<[f64; NUM_BANDS]>) {
+    let n = rcvs.len() as f64;
+    let mut decay = vec![[0.0; NUM_BANDS]; tr.hist.bins];
+    for i in rcvs {
+        let h = tr.hist.receiver(i);
+        for (k, d) in decay.iter_mut().enumerate() {
+            for b in 0..NUM_BANDS {
+                d[b] += f64::from(h[k * NUM_BANDS + b]) / n;
+            }
+        }
+        for a in tr.arrivals(sa, sa.receivers[i]) {
+            let k = ((a.delay / tr.hist.bin_s) as usize).min(tr.hist.bins - 1);
+            for b in 0..NUM_BANDS {
+                decay[k][b] += a.gain[b] * a.gain[b] / n;
+            }
+        }
+    }
+    let total = std::array::from_fn(|b| decay.iter().map(|d| d[b]).sum());
+    (total, decay)
+}
+
+#[test]
+fn level_difference_between_closed_rooms_follows_the_diffuse_field_formula() {
+    // D = L1 - L2 = R + 10 log10(A2 / S) (the diffuse-field level difference, e.g. ISO 12354-1
+    // for the direct path; ISO 16283-1 measures it this way): L1, L2 the space-averaged levels
+    // in the source and receiving rooms, A2 = 0.161 V2 / T2 the receiving room's equivalent
+    // absorption area from its own decay (Sabine's relation, which is the energy balance of
+    // the steady state whatever the decay law). Within 3 dB at 500 Hz - 2 kHz.
+    let scene = two_closed_rooms();
+    let cfg = AudioConfig {
+        rays: 20000,
+        rir_seconds: 1.0,
+        ..AudioConfig::default()
+    };
+    let grid = |x0: f64, x1: f64| -> Vec<[f64; 3]> {
+        let mut v = Vec::new();
+        for i in 0..4 {
+            for j in 0..3 {
+                for z in [1.2, 1.6] {
+                    v.push([
+                        x0 + (x1 - x0) * (f64::from(i) + 0.5) / 4.0,
+                        0.9 + 1.1 * f64::from(j),
+                        z,
+                    ]);
+                }
+            }
+        }
+        v
+    };
+    let src = [1.0, 1.2, 1.5];
+    let in_a: Vec<[f64; 3]> = grid(0.8, 3.2)
+        .into_iter()
+        .filter(|p| ((p[0] - src[0]).powi(2) + (p[1] - src[1]).powi(2)).sqrt() >= 1.2)
+        .collect();
+    let in_b = grid(4.8, 8.2);
+    let na = in_a.len();
+    let mut rcvs = in_a.clone();
+    rcvs.extend(&in_b);
+    let sa = SceneAcoustics::new(&scene, rcvs.clone());
+    let tr = SourceTrace::new(&sa, &cfg, src);
+    let (l1, _) = band_energies(&sa, &tr, 0..na);
+    let (l2, _) = band_energies(&sa, &tr, na..rcvs.len());
+    // The receiving room's own decay: a source in room b, the same receivers.
+    let tr_b = SourceTrace::new(&sa, &cfg, [6.8, 2.9, 1.4]);
+    let (_, decay_b) = band_energies(&sa, &tr_b, na..rcvs.len());
+    let r = transmission_db(40.0);
+    let (s_wall, v2) = (4.0 * 2.8, 5.0 * 4.0 * 2.8);
+    let mut report = Vec::new();
+    let mut ok = true;
+    for b in 2..=4 {
+        let e: Vec<f64> = decay_b.iter().map(|d| d[b]).collect();
+        let t2 = band_t30(&e, tr_b.hist.bin_s).unwrap();
+        let a2 = 24.0 * std::f64::consts::LN_10 * v2 / (SPEED_OF_SOUND * t2);
+        let want = r[b] + 10.0 * (a2 / s_wall).log10();
+        let got = 10.0 * (l1[b] / l2[b]).log10();
+        ok &= (got - want).abs() <= 3.0;
+        report.push(format!(
+            "{} Hz: D {got:.1} dB, formula {want:.1} dB (R {:.1}, T2 {t2:.2} s, A2 {a2:.1} m2)",
+            [125, 250, 500, 1000, 2000, 4000, 8000][b],
+            r[b]
+        ));
+    }
+    eprintln!("{}", report.join("\n"));
+    assert!(ok, "{}", report.join("; "));
 }
 
 /// Energy (band mean, squared-sample units) of the discrete arrivals and of the ray-traced
@@ -780,4 +959,74 @@ fn generated_rooms_reverberate_like_furnished_rooms() {
         ));
     }
     assert!(ok, "T30(1 kHz): {}", report.join("; "));
+}
+
+#[test]
+fn default_rir_length_keeps_the_decay_down_to_minus_30_db() {
+    // Issue 9, defect 8: the default RIR length is chosen from the decay. For node pairs of
+    // generated scenes (sources on a spread of nodes, every node a receiver), the energy of
+    // the engine's decay (discrete arrivals plus ray-traced tail, band mean) past the start
+    // of the default RIR's fade-out (the last 10 %, counted as lost) is compared with the
+    // whole decay of a 2.5 s RIR: the 95th percentile of that cut-off must lie below -30 dB.
+    let long = AudioConfig {
+        rir_seconds: 2.5,
+        ..AudioConfig::default()
+    };
+    let cut_at = 0.9 * AudioConfig::default().rir_seconds;
+    let mut cut_db = Vec::new();
+    let runs = [
+        (LayoutKind::Apartment, 0..4u64),
+        (LayoutKind::Office, 0..1),
+        (LayoutKind::Hotel, 0..1),
+    ];
+    for (kind, seeds) in runs {
+        for seed in seeds {
+            let scene = generate(kind, seed, "rir-length").unwrap();
+            let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
+            let n = graph.num_nodes() as u32;
+            let pos: Vec<[f64; 3]> = (0..n)
+                .map(|k| {
+                    let p = graph.position(k);
+                    [p[0], p[1], long.ear_height]
+                })
+                .collect();
+            let sa = SceneAcoustics::new(&scene, pos.clone());
+            for s in (0..n).step_by((n as usize / 4).max(1)) {
+                let src = Source::on_node(&graph, s, 1.5, 0, 0).position;
+                let tr = SourceTrace::new(&sa, &long, src);
+                for (j, &p) in pos.iter().enumerate() {
+                    let h = tr.hist.receiver(j);
+                    let mut e: Vec<f64> = (0..tr.hist.bins)
+                        .map(|i| {
+                            (0..NUM_BANDS)
+                                .map(|b| f64::from(h[i * NUM_BANDS + b]))
+                                .sum::<f64>()
+                        })
+                        .collect();
+                    for a in tr.arrivals(&sa, p) {
+                        let i = ((a.delay / tr.hist.bin_s) as usize).min(e.len() - 1);
+                        e[i] += a.gain.iter().map(|g| g * g).sum::<f64>();
+                    }
+                    let total: f64 = e.iter().sum();
+                    let k0 = (cut_at / tr.hist.bin_s).floor() as usize;
+                    let cut: f64 = e[k0.min(e.len())..].iter().sum();
+                    if total > 0.0 {
+                        cut_db.push(10.0 * (cut / total).max(1e-12).log10());
+                    }
+                }
+            }
+        }
+    }
+    cut_db.sort_by(f64::total_cmp);
+    let q = |f: f64| cut_db[((cut_db.len() - 1) as f64 * f).round() as usize];
+    let report = format!(
+        "{} pairs, cut-off energy re total: median {:.1} dB, 95 % {:.1} dB, 99 % {:.1} dB, max {:.1} dB",
+        cut_db.len(),
+        q(0.5),
+        q(0.95),
+        q(0.99),
+        q(1.0)
+    );
+    eprintln!("{report}");
+    assert!(q(0.95) < -30.0, "{report}");
 }

@@ -7,6 +7,15 @@
 //! it has been scattered or has made more specular reflections than the image-source order, so
 //! the early specular part is not counted twice.
 //!
+//! Transmission through walls: a ray hitting a wall or lintel with a room behind it sends, with
+//! probability [`TRANSMIT_SPLIT`], a ray straight on through it carrying tau / TRANSMIT_SPLIT of
+//! its energy per band (tau = 10^(-R/10), R the wall's sound reduction index per band), and
+//! reflects as usual. So the receiving room gets, on average, tau times the power incident on
+//! the wall and reverberates it with its own absorption: the diffuse-field level difference
+//! D = R + 10 log10(A2 / S) follows, band by band. A transmitted ray sends no further ones
+//! (two walls: 2R, 70 dB or more down) and counts from its first reflection on: the image
+//! sources hold no path through a wall, and its straight part is the transmitted direct sound.
+//!
 //! Estimator: a ray of energy E crossing a sphere of radius R along a chord of length l adds
 //! E * l / V * 4 pi = 3 E l / R^3, which for the direct sound averages to 1 / d^2 (the energy
 //! of an arrival of amplitude 1 / d): histograms are in squared-sample units of the RIR.
@@ -25,11 +34,32 @@ use crate::scene::geom;
 use crate::scene::NUM_BANDS;
 use crate::util::rng_from;
 
-use super::paths::{xy, Geometry, P3};
+use super::paths::{transmission_db, xy, Geometry, P3};
 use super::{AIR_DB_PER_M, SPEED_OF_SOUND};
 
 /// Rays are traced in this many interleaved chunks (in parallel when threads are free).
 const CHUNKS: u32 = 8;
+
+/// Probability that a ray hitting a wall with another room behind it sends a transmitted ray
+/// on (carrying tau / TRANSMIT_SPLIT of its energy, so the expected transmitted power is
+/// tau times the incident power): the engine's [`TraceParams::transmit_split`]. Lower is
+/// cheaper and noisier in the receiving room.
+pub const TRANSMIT_SPLIT: f64 = 0.1;
+
+/// One ray in flight.
+struct Ray {
+    o: P3,
+    d: P3,
+    energy: [f64; NUM_BANDS],
+    /// Dropped once every band is below this energy (-60 dB re its start).
+    floor: f64,
+    travelled: f64,
+    /// Specular reflections so far.
+    order: u32,
+    scattered: bool,
+    /// Sent through a wall (it sends no further transmitted rays).
+    transmitted: bool,
+}
 
 /// Ray tracing parameters.
 #[derive(Clone, Copy, Debug)]
@@ -41,6 +71,9 @@ pub struct TraceParams {
     /// Energy is recorded from this specular order on (image-source order + 1), or once scattered.
     pub record_from: u32,
     pub seed: u64,
+    /// Probability of sending a transmitted ray through a wall hit ([`TRANSMIT_SPLIT`]; 0 =
+    /// walls transmit nothing of the reverberant field).
+    pub transmit_split: f64,
 }
 
 /// Energy histograms: `data[(receiver * bins + bin) * NUM_BANDS + band]`.
@@ -315,17 +348,10 @@ impl Accel {
 
 /// Tests one item against the ray; updates `best`.
 #[inline]
-fn test_item(
-    g: &Geometry,
-    acc: &Accel,
-    id: u32,
-    o: P3,
-    d: P3,
-    best: &mut Option<(f64, P3, usize)>,
-) {
-    let mut take = |t: f64, n: P3, m: usize| {
+fn test_item(g: &Geometry, acc: &Accel, id: u32, o: P3, d: P3, best: &mut Option<Hit>) {
+    let mut take = |t: f64, n: P3, m: usize, panel: bool| {
         if t > 1e-9 && best.is_none_or(|b| t < b.0) {
-            *best = Some((t, n, m));
+            *best = Some((t, n, m, panel));
         }
     };
     let dp = xy(d);
@@ -344,7 +370,7 @@ fn test_item(
         if let Some((t, _)) = geom::ray_segment(xy(o), dp, w.a, w.b) {
             let z = o[2] + t * d[2];
             if z >= w.z0 && z <= w.z1 {
-                take(t, face_normal(w.a, w.b), w.material);
+                take(t, face_normal(w.a, w.b), w.material, true);
             }
         }
         return;
@@ -354,7 +380,7 @@ fn test_item(
         if let Some((t, _)) = geom::ray_segment(xy(o), dp, a, c) {
             let z = o[2] + t * d[2];
             if (0.0..=b.height).contains(&z) {
-                take(t, face_normal(a, c), b.material);
+                take(t, face_normal(a, c), b.material, false);
             }
         }
     }
@@ -362,15 +388,18 @@ fn test_item(
         let t = (b.height - o[2]) / d[2];
         let p = [o[0] + t * d[0], o[1] + t * d[1]];
         if geom::point_in_rect(p, b.min, b.max) {
-            take(t, [0.0, 0.0, 1.0], b.material);
+            take(t, [0.0, 0.0, 1.0], b.material, false);
         }
     }
 }
 
-/// First surface hit by the ray o + t d (t > 0): (t, unit normal facing the ray, material;
-/// `usize::MAX` when the ray leaves the scene through a missing floor).
-fn first_hit(g: &Geometry, acc: &Accel, o: P3, d: P3) -> Option<(f64, P3, usize)> {
-    let mut best: Option<(f64, P3, usize)> = None;
+/// A ray's hit: (t, unit normal facing the ray, material index (`usize::MAX` when the ray
+/// leaves the scene through a missing floor), whether the surface is a panel (wall or lintel)).
+type Hit = (f64, P3, usize, bool);
+
+/// First surface hit by the ray o + t d (t > 0).
+fn first_hit(g: &Geometry, acc: &Accel, o: P3, d: P3) -> Option<Hit> {
+    let mut best: Option<Hit> = None;
     // Floor and ceiling bound the plan traversal.
     if d[2] < 0.0 {
         let t = -o[2] / d[2];
@@ -379,12 +408,14 @@ fn first_hit(g: &Geometry, acc: &Accel, o: P3, d: P3) -> Option<(f64, P3, usize)
             t,
             [0.0, 0.0, 1.0],
             g.floor_material(p).unwrap_or(usize::MAX),
+            false,
         ));
     } else if d[2] > 0.0 {
         best = Some((
             (g.ceiling - o[2]) / d[2],
             [0.0, 0.0, -1.0],
             g.ceiling_material,
+            false,
         ));
     }
     if acc.small {
@@ -495,91 +526,142 @@ pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> His
         source[1].to_bits(),
         source[2].to_bits(),
     ];
+    // Per material, the energy transmission coefficient per band of a panel made of it.
+    let tau: Vec<[f64; NUM_BANDS]> = g
+        .transmission_db
+        .iter()
+        .map(|&m| {
+            let r = transmission_db(m);
+            std::array::from_fn(|b| 10f64.powf(-r[b] / 10.0))
+        })
+        .collect();
     let trace_chunk = |chunk: u32, data: &mut [f32]| {
+        let mut pending: Vec<Ray> = Vec::new();
         for ray in (chunk..p.rays).step_by(CHUNKS as usize) {
             let mut rng = rng_from(&[p.seed, 0xACu64, key[0], key[1], key[2], u64::from(ray)]);
-            let mut o = source;
-            let mut d = random_unit(&mut rng);
-            let mut energy = [e0; NUM_BANDS];
-            let mut travelled = 0.0;
-            let mut order = 0u32;
-            let mut scattered = false;
-            while travelled < max_len {
-                let Some((t, n, mat)) = first_hit(g, &accel, o, d) else {
-                    break;
-                };
-                let seg = t.min(max_len - travelled);
-                if scattered || order >= p.record_from {
-                    let q = [o[0] + seg * d[0], o[1] + seg * d[1], o[2] + seg * d[2]];
-                    grid.for_each_near(xy(o), xy(q), r, |i| {
-                        let c = receivers[i as usize];
-                        let w = [c[0] - o[0], c[1] - o[1], c[2] - o[2]];
-                        let tc = w[0] * d[0] + w[1] * d[1] + w[2] * d[2];
-                        let dd = w[0] * w[0] + w[1] * w[1] + w[2] * w[2] - tc * tc;
-                        if dd >= r2 {
-                            return;
-                        }
-                        let half = (r2 - dd).sqrt();
-                        let (a, b) = ((tc - half).max(0.0), (tc + half).min(seg));
-                        if b <= a {
-                            return;
-                        }
-                        let at = travelled + 0.5 * (a + b);
-                        let bin = (at / SPEED_OF_SOUND / p.bin_s) as usize;
-                        if bin >= bins {
-                            return;
-                        }
-                        let near = &vis.near[i as usize];
-                        if !near.is_empty() {
-                            let tm = 0.5 * (a + b);
-                            let m = [o[0] + tm * d[0], o[1] + tm * d[1], o[2] + tm * d[2]];
-                            if near
-                                .iter()
-                                .any(|&w| crosses_panel(&g.panels[w as usize], m, c))
-                            {
+            pending.push(Ray {
+                o: source,
+                d: random_unit(&mut rng),
+                energy: [e0; NUM_BANDS],
+                floor: e0 * 1e-6,
+                travelled: 0.0,
+                order: 0,
+                scattered: false,
+                transmitted: false,
+            });
+            // The ray, then the rays it sent through walls (in order: deterministic).
+            while let Some(mut ray) = pending.pop() {
+                while ray.travelled < max_len {
+                    let Some((t, n, mat, panel)) = first_hit(g, &accel, ray.o, ray.d) else {
+                        break;
+                    };
+                    let (o, d) = (ray.o, ray.d);
+                    let seg = t.min(max_len - ray.travelled);
+                    // The image sources hold the specular paths up to their order, but none
+                    // through a wall: a transmitted ray counts from its first reflection on (its
+                    // straight part is the transmitted direct sound of `direct_arrivals`).
+                    if ray.scattered
+                        || ray.order >= p.record_from
+                        || (ray.transmitted && ray.order >= 1)
+                    {
+                        let q = [o[0] + seg * d[0], o[1] + seg * d[1], o[2] + seg * d[2]];
+                        let travelled = ray.travelled;
+                        let energy = &ray.energy;
+                        grid.for_each_near(xy(o), xy(q), r, |i| {
+                            let c = receivers[i as usize];
+                            let w = [c[0] - o[0], c[1] - o[1], c[2] - o[2]];
+                            let tc = w[0] * d[0] + w[1] * d[1] + w[2] * d[2];
+                            let dd = w[0] * w[0] + w[1] * w[1] + w[2] * w[2] - tc * tc;
+                            if dd >= r2 {
                                 return;
                             }
+                            let half = (r2 - dd).sqrt();
+                            let (a, b) = ((tc - half).max(0.0), (tc + half).min(seg));
+                            if b <= a {
+                                return;
+                            }
+                            let at = travelled + 0.5 * (a + b);
+                            let bin = (at / SPEED_OF_SOUND / p.bin_s) as usize;
+                            if bin >= bins {
+                                return;
+                            }
+                            let near = &vis.near[i as usize];
+                            if !near.is_empty() {
+                                let tm = 0.5 * (a + b);
+                                let m = [o[0] + tm * d[0], o[1] + tm * d[1], o[2] + tm * d[2]];
+                                if near
+                                    .iter()
+                                    .any(|&w| crosses_panel(&g.panels[w as usize], m, c))
+                                {
+                                    return;
+                                }
+                            }
+                            let base = ((i as usize) * bins + bin) * NUM_BANDS;
+                            let l = (b - a) * vis.k_est[i as usize];
+                            let a = &air[bin];
+                            for k in 0..NUM_BANDS {
+                                data[base + k] += (energy[k] * l * a[k]) as f32;
+                            }
+                        });
+                    }
+                    if seg < t || mat == usize::MAX {
+                        break;
+                    }
+                    ray.travelled += t;
+                    let hit = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+                    // Through a wall into another room: with probability TRANSMIT_SPLIT a
+                    // transmitted ray carries tau / TRANSMIT_SPLIT of the incident energy on
+                    // (an unbiased estimate of the transmitted power); it sends none further.
+                    if panel && !ray.transmitted {
+                        let beyond = [hit[0] - 1e-6 * n[0], hit[1] - 1e-6 * n[1], hit[2]];
+                        if p.transmit_split > 0.0
+                            && g.contains(beyond)
+                            && rng.random::<f64>() < p.transmit_split
+                        {
+                            let energy: [f64; NUM_BANDS] = std::array::from_fn(|k| {
+                                ray.energy[k] * tau[mat][k] / p.transmit_split
+                            });
+                            let top = energy.iter().fold(0.0f64, |m, &e| m.max(e));
+                            pending.push(Ray {
+                                o: [hit[0] - 1e-7 * n[0], hit[1] - 1e-7 * n[1], hit[2]],
+                                d,
+                                energy,
+                                floor: top * 1e-6,
+                                travelled: ray.travelled,
+                                order: ray.order,
+                                scattered: ray.scattered,
+                                transmitted: true,
+                            });
                         }
-                        let base = ((i as usize) * bins + bin) * NUM_BANDS;
-                        let l = (b - a) * vis.k_est[i as usize];
-                        let a = &air[bin];
-                        for k in 0..NUM_BANDS {
-                            data[base + k] += (energy[k] * l * a[k]) as f32;
-                        }
-                    });
-                }
-                if seg < t || mat == usize::MAX {
-                    break;
-                }
-                travelled += t;
-                let hit = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
-                let a = &g.absorption[mat];
-                let s = &g.scattering[mat];
-                for k in 0..NUM_BANDS {
-                    energy[k] *= 1.0 - a[k];
-                }
-                // Below -60 dB in every band (the usual RIR dynamic range) the ray is dropped.
-                if energy.iter().all(|&e| e < e0 * 1e-6) {
-                    break;
-                }
-                let s_mean = s.iter().sum::<f64>() / NUM_BANDS as f64;
-                if s_mean > 0.0 && rng.random::<f64>() < s_mean {
-                    d = lambert(&mut rng, n);
-                    scattered = true;
-                } else {
-                    let dn = d[0] * n[0] + d[1] * n[1] + d[2] * n[2];
-                    d = [
-                        d[0] - 2.0 * dn * n[0],
-                        d[1] - 2.0 * dn * n[1],
-                        d[2] - 2.0 * dn * n[2],
+                    }
+                    let a = &g.absorption[mat];
+                    let s = &g.scattering[mat];
+                    for k in 0..NUM_BANDS {
+                        ray.energy[k] *= 1.0 - a[k];
+                    }
+                    // Below -60 dB in every band (the usual RIR dynamic range) the ray is dropped.
+                    if ray.energy.iter().all(|&e| e < ray.floor) {
+                        break;
+                    }
+                    let s_mean = s.iter().sum::<f64>() / NUM_BANDS as f64;
+                    if s_mean > 0.0 && rng.random::<f64>() < s_mean {
+                        ray.d = lambert(&mut rng, n);
+                        ray.scattered = true;
+                    } else {
+                        let dn = d[0] * n[0] + d[1] * n[1] + d[2] * n[2];
+                        ray.d = [
+                            d[0] - 2.0 * dn * n[0],
+                            d[1] - 2.0 * dn * n[1],
+                            d[2] - 2.0 * dn * n[2],
+                        ];
+                    }
+                    ray.order += 1;
+                    ray.o = [
+                        hit[0] + 1e-7 * n[0],
+                        hit[1] + 1e-7 * n[1],
+                        hit[2] + 1e-7 * n[2],
                     ];
                 }
-                order += 1;
-                o = [
-                    hit[0] + 1e-7 * n[0],
-                    hit[1] + 1e-7 * n[1],
-                    hit[2] + 1e-7 * n[2],
-                ];
             }
         }
     };
@@ -617,6 +699,7 @@ mod tests {
             max_time: 0.3,
             record_from,
             seed: 1,
+            transmit_split: TRANSMIT_SPLIT,
         }
     }
 
@@ -646,12 +729,14 @@ mod tests {
                     t,
                     [0.0, 0.0, 1.0],
                     g.floor_material(p).unwrap_or(usize::MAX),
+                    false,
                 ));
             } else if d[2] > 0.0 {
                 slow = Some((
                     (g.ceiling - o[2]) / d[2],
                     [0.0, 0.0, -1.0],
                     g.ceiling_material,
+                    false,
                 ));
             }
             for id in 0..n_items {
@@ -664,7 +749,7 @@ mod tests {
                 f.0,
                 sl.0
             );
-            assert_eq!(f.2, sl.2);
+            assert_eq!((f.2, f.3), (sl.2, sl.3));
             hits += 1;
         }
         assert_eq!(hits, 3000);
