@@ -931,15 +931,20 @@ fn generated_rooms_reverberate_like_furnished_rooms() {
                         RoomType::Office | RoomType::MeetingRoom => "office",
                         _ => "dwelling",
                     };
-                    per.entry(name)
-                        .or_default()
-                        .push(t.iter().sum::<f64>() / t.len() as f64);
+                    let mean = t.iter().sum::<f64>() / t.len() as f64;
+                    per.entry(name).or_default().push(mean);
+                    if room.kind == RoomType::LivingRoom {
+                        per.entry("living room").or_default().push(mean);
+                    }
                 }
             }
         }
     }
+    // Living rooms alone as well: Everest & Pohlmann's living rooms (0.35-0.69 s) are the
+    // most furnished of the dwelling's rooms, so their median must not sit at the top.
     let ranges = [
         ("dwelling", 0.3, 0.8),
+        ("living room", 0.3, 0.8),
         ("office", 0.3, 0.8),
         ("bathroom", 0.6, 1.4),
     ];
@@ -958,6 +963,7 @@ fn generated_rooms_reverberate_like_furnished_rooms() {
             v[v.len() - 1]
         ));
     }
+    eprintln!("T30(1 kHz): {}", report.join("; "));
     assert!(ok, "T30(1 kHz): {}", report.join("; "));
 }
 
