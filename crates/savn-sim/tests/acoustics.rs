@@ -945,8 +945,8 @@ fn generated_rooms_reverberate_like_furnished_rooms() {
         ("office", 0.3, 0.8),
         ("bathroom", 0.6, 1.4),
     ];
-    // Living rooms alone are reported, not yet held to 0.3-0.8 s: issue 9's second pass
-    // measured their median at 0.84 s (their calibration is still open).
+    // Living rooms alone are reported, not yet held to 0.3-0.8 s: the first session of this
+    // measured their median at 0.84 s on branch acoustics2; their calibration is still open.
     if let Some(v) = per.get("living room") {
         let mut v = v.clone();
         v.sort_by(f64::total_cmp);
