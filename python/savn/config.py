@@ -115,6 +115,9 @@ class TrainConfig:
     # 0 = the cores this process may use; torch and rayon take turns within a step.
     torch_threads: int = 0
     env_threads: int = 0
+    # torch.compile the policy for rollouts and updates (off by default: compiling takes
+    # minutes and needs a C++ compiler; worth it on a GPU for long runs).
+    compile: bool = False
 
 
 @dataclass

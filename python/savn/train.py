@@ -8,6 +8,11 @@ run_dir/
   ckpt/latest.pt     resumable state (model, optimiser, counters, RNGs, the env's state,
                      the current observation and GRU state); ckpt/previous.pt the one before
   ckpt/best.pt       the weights with the best validation SPL
+
+Under torchrun (`savn.rl.distributed`) every rank runs this loop on its own envs; rank 0 alone
+writes the run directory, and its checkpoints hold every rank's env state, so a resumed run of
+the same size continues exactly. SIGTERM or SIGUSR1 saves at the next update boundary and
+ends the run with exit status 0 (see docs/distributed.md).
 """
 
 from __future__ import annotations
@@ -28,11 +33,13 @@ from savn.config import Config, env_value, load_config
 from savn.evaluate import AgentRunner, eval_env, evaluate, obs_to_torch
 from savn.fileio import write_text_atomic
 from savn.models import LEARNED, build_agent, check_agent, required_sensors
+from savn.rl import distributed
 from savn.rl.checkpoint import CheckpointError, load_checkpoint, save_atomic
 from savn.rl.ppo import PPO
-from savn.rl.storage import RolloutStorage
+from savn.rl.storage import PinnedStaging, RolloutStorage
 
 INFO_KEYS = ("is_first", "on_target", "classes_present", "target_class")
+INFO_OBS = ("classes_present", "on_target", "is_first")  # policy inputs read from the info
 
 
 def available_cores() -> int:
@@ -50,20 +57,22 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def set_env_threads(cfg: Config) -> None:
-    """The env's rayon pool: every core this process may use (env and policy take turns
-    within a step, so they do not compete), unless `train.env_threads` or
-    `env.num_threads` says otherwise."""
+def set_env_threads(cfg: Config, cores: int | None = None) -> None:
+    """The env's rayon pool: every core this process may use (`cores`, default all; under
+    torchrun its share of the node), since env and policy take turns within a step and do not
+    compete, unless `train.env_threads` or `env.num_threads` says otherwise."""
     if "num_threads" not in cfg.env:
-        cfg.env["num_threads"] = cfg.train.env_threads or available_cores()
+        cfg.env["num_threads"] = cfg.train.env_threads or cores or available_cores()
 
 
-def measure_torch_threads(agent, storage, device, reps: int = 2) -> tuple[int, dict]:
+def measure_torch_threads(
+    agent, storage, device, reps: int = 2, cores: int | None = None
+) -> tuple[int, dict]:
     """Chooses torch's intra-op thread count by timing one forward + backward of a PPO
     minibatch at each candidate count (1, 2, 4, ... up to the cores). On an idle 2-core VM
     two threads won; with a second busy process on the machine one thread ran 2-3x faster
     (small GEMMs whose threads wait on a busy core), so this is measured, not assumed."""
-    cores = available_cores()
+    cores = cores or available_cores()
     if device.type != "cpu" or cores == 1:
         torch.set_num_threads(cores)
         return cores, {}
@@ -150,10 +159,12 @@ class Trainer:
         own config; `frames` then extends or shortens its budget)."""
         self.run_dir = Path(run_dir)
         self.progress = progress
+        self.stopped_by = None  # the signal that ended `run` early, if one did
         ckdir = self.run_dir / "ckpt"
         state = None
+        notes = []
         if resume:
-            state = self._load_resume(ckdir)
+            state, notes = self._load_resume(ckdir)
             cfg = load_config(state["config"], ())
             if frames is not None:
                 cfg.train.frames = int(frames)
@@ -171,27 +182,42 @@ class Trainer:
                 "(evaluate it with `savn eval --agent`)"
             )
         self.cfg = cfg
-        self.device = resolve_device(cfg.train.device)
-        set_env_threads(cfg)
+        self.dist = distributed.init(cfg.train.device)
+        self.device = self.dist.device or resolve_device(cfg.train.device)
+        # Ranks must agree on the config and on resuming (else the minibatch loops differ);
+        # the check is also the barrier before rank 0 writes into the run directory.
+        self.dist.check_same(
+            "the config or --resume", [cfg.to_dict(), None if state is None else state["update"]]
+        )
+        if self.dist.is_main:
+            for note in notes:
+                print(f"savn: warning: {note}")
+        cores = self.dist.cores(available_cores())
+        set_env_threads(cfg, cores)
         try:
             torch.set_num_interop_threads(1)  # nothing runs beside a forward pass
         except RuntimeError:  # already set in this process
             pass
-        torch.manual_seed(cfg.train.seed)
-        np.random.seed(cfg.train.seed)
-        random.seed(cfg.train.seed)
+        seed = self.dist.seed(cfg.train.seed)  # env and sampling streams: offset by rank
+        torch.manual_seed(cfg.train.seed)  # the same initial weights on every rank
+        np.random.seed(seed)
+        random.seed(seed)
         from savn.envs import make_vector_env
 
-        self.env = make_vector_env(cfg, num_envs=cfg.train.num_envs)
+        self.env = make_vector_env(self._rank_env_config(cfg), num_envs=cfg.train.num_envs)
         self.num_envs = self.env.num_envs
         self.shapes = obs_shapes(self.env)
         self.agent = build_agent(
             cfg.model.agent, cfg.model, self.shapes, len(self.env.classes), seed=cfg.train.seed
         ).to(self.device)
+        self.dist.broadcast_params(self.agent)
+        self.forward = self.agent
+        if cfg.train.compile:
+            self.forward = torch.compile(self.agent)
         t, n = cfg.ppo.rollout_steps, self.num_envs
-        self.frames_per_update = t * n
+        self.frames_per_update = t * n * self.dist.world_size  # all ranks' frames
         self.total_updates = math.ceil(cfg.train.frames / self.frames_per_update)
-        self.ppo = PPO(self.agent, cfg.ppo, self.total_updates)
+        self.ppo = PPO(self.agent, cfg.ppo, self.total_updates, self.dist, self.forward)
         specs = {}
         for k in self.agent.obs_keys():
             if k == "classes_present":
@@ -202,8 +228,11 @@ class Trainer:
                 sp = self.env.single_observation_space[k]
                 specs[k] = (tuple(sp.shape), getattr(torch, np.dtype(sp.dtype).name))
         self.storage = RolloutStorage(t, n, specs, self.agent.hidden_size, self.device)
-        self.sample_gen = torch.Generator().manual_seed(cfg.train.seed)
-        self.mb_gen = torch.Generator().manual_seed(cfg.train.seed + 1)
+        # One pinned host-to-device copy per step on CUDA; on the CPU tensors view the numpy
+        # arrays (no copy at all).
+        self.staging = PinnedStaging(self.device) if self.device.type == "cuda" else None
+        self.sample_gen = torch.Generator().manual_seed(seed)
+        self.mb_gen = torch.Generator().manual_seed(seed + 1)
         self.update = 0
         self.frames = 0
         self.best_spl = -1.0
@@ -212,10 +241,13 @@ class Trainer:
         self.eval_env = None
         if state is not None:
             self._restore(state)
+            if self.dist.is_main:
+                self._trim_logs()
         else:
-            self.run_dir.mkdir(parents=True, exist_ok=True)
-            write_text_atomic(self.run_dir / "config.yaml", cfg.to_yaml())
-            self.obs, self.info = self.env.reset(seed=cfg.train.seed)
+            if self.dist.is_main:
+                self.run_dir.mkdir(parents=True, exist_ok=True)
+                write_text_atomic(self.run_dir / "config.yaml", cfg.to_yaml())
+            self.obs, self.info = self.env.reset(seed=seed)
             self.hidden = self.agent.initial_state(n, self.device)
             self.prev_done = np.zeros(n, dtype=bool)
         self.writer = None
@@ -224,23 +256,50 @@ class Trainer:
             self.threads, self.thread_times = cfg.train.torch_threads, {}
         else:
             self.threads, self.thread_times = measure_torch_threads(
-                self.agent, self.storage, self.device
+                self.agent, self.storage, self.device, cores=cores
             )
+            if self.dist.enabled:
+                # One count on every rank: a reduction's rounding may depend on it, and the
+                # ranks' parameters must stay bit-identical.
+                self.threads = self.dist.broadcast_int(self.threads)
+                torch.set_num_threads(self.threads)
+
+    def _rank_env_config(self, cfg: Config) -> Config:
+        """The config of this rank's training env: under torchrun with at least as many
+        train scenes as ranks, rank r trains on the train scenes k with k % world == r
+        (`env.scenes.num_shards/shard`); with fewer, every rank sees every scene (with its
+        own seed). The run's own config (saved, used for validation) is never sharded."""
+        world = self.dist.world_size
+        if world == 1 or env_value(cfg, "scenes.num_shards") != 1:
+            return cfg
+        if env_value(cfg, "scenes.train") < world:
+            if self.dist.is_main:
+                print(
+                    f"savn: note: {env_value(cfg, 'scenes.train')} train scenes for {world} "
+                    "ranks: every rank trains on every scene (with its own seed)"
+                )
+            return cfg
+        d = cfg.to_dict()
+        d["env"].setdefault("scenes", {}).update(num_shards=world, shard=self.dist.rank)
+        return load_config(d, ())
 
     # ---------- checkpoints ----------
-    def _load_resume(self, ckdir: Path) -> dict:
+    def _load_resume(self, ckdir: Path) -> tuple[dict, list[str]]:
+        """The newest good training state (latest.pt, else previous.pt) and warnings naming
+        what was skipped. A crash between the two renames of `save` leaves previous.pt only."""
         errors = []
         for name in ("latest.pt", "previous.pt"):
             p = ckdir / name
             if not p.exists():
+                if name == "latest.pt" and (ckdir / "previous.pt").exists():
+                    errors.append(f"checkpoint {p}: missing (the run stopped while saving?)")
                 continue
             try:
                 ck = load_checkpoint(p)
                 if ck.get("kind") != "savn-train-state":
                     raise CheckpointError(f"checkpoint {p}: not a training state")
-                if errors:
-                    print(f"savn: warning: {errors[-1]}; resuming from {p}")
-                return ck
+                notes = [f"{errors[-1]}; resuming from {p}"] if errors else []
+                return ck, notes
             except CheckpointError as e:
                 errors.append(str(e))
         if errors:
@@ -248,6 +307,29 @@ class Trainer:
         raise FileNotFoundError(
             f"run directory {ckdir.parent}: nothing to resume (no ckpt/latest.pt)"
         )
+
+    def _trim_logs(self) -> None:
+        """After a crash the logs may run past the checkpoint resumed from (updates that will
+        be redone) or end in a half-written line: keep the lines up to the checkpoint's
+        update, so every update is logged once. Also removes temp files of an interrupted
+        save."""
+        for f in (self.run_dir / "ckpt").glob(".*.tmp-*"):
+            f.unlink(missing_ok=True)
+        for fname in ("metrics.jsonl", "eval.jsonl"):
+            p = self.run_dir / fname
+            if not p.exists():
+                continue
+            keep = []
+            for line in p.read_text().splitlines():
+                try:
+                    rec = json.loads(line)
+                except json.JSONDecodeError:
+                    continue  # a line cut off by the crash
+                if isinstance(rec, dict) and rec.get("update", 0) <= self.update:
+                    keep.append(line)
+            text = "".join(x + "\n" for x in keep)
+            if text != p.read_text():
+                write_text_atomic(p, text)
 
     def _policy_payload(self) -> dict:
         ext = getattr(self.agent, "extractor", None)
@@ -265,14 +347,9 @@ class Trainer:
             "frames": self.frames,
         }
 
-    def save(self) -> Path:
-        ckdir = self.run_dir / "ckpt"
-        latest = ckdir / "latest.pt"
-        state = {
-            **self._policy_payload(),
-            "kind": "savn-train-state",
-            "optimizer": self.ppo.optimizer.state_dict(),
-            "best_spl": self.best_spl,
+    def _rank_state(self) -> dict:
+        """What differs between ranks: the env, the streams, the current observation."""
+        return {
             "sample_gen": self.sample_gen.get_state(),
             "mb_gen": self.mb_gen.get_state(),
             "torch_rng": torch.get_rng_state(),
@@ -284,32 +361,59 @@ class Trainer:
             "hidden": self.hidden.detach().cpu().clone(),
             "prev_done": self.prev_done.copy(),
             "ep_return": self.ep_return.copy(),
-            "recent": list(self.recent),
         }
+
+    def save(self) -> Path | None:
+        """Writes ckpt/latest.pt (the old one becomes previous.pt). Every rank calls it (it
+        gathers their states); rank 0 writes and returns the path, the others None."""
+        ranks = self.dist.gather(self._rank_state())
+        if not self.dist.is_main:
+            return None
+        ckdir = self.run_dir / "ckpt"
+        latest = ckdir / "latest.pt"
+        state = {
+            **self._policy_payload(),
+            "kind": "savn-train-state",
+            "optimizer": self.ppo.optimizer.state_dict(),
+            "best_spl": self.best_spl,
+            **ranks[0],
+            "recent": list(self.recent),
+            "world_size": self.dist.world_size,
+        }
+        if len(ranks) > 1:
+            state["ranks"] = ranks[1:]  # rank r > 0 at index r - 1
         if latest.exists():
             os.replace(latest, ckdir / "previous.pt")
         save_atomic(latest, state)
         return latest
 
     def _restore(self, st: dict) -> None:
+        world = int(st.get("world_size", 1))
+        if world != self.dist.world_size:
+            raise CheckpointError(
+                f"run directory {self.run_dir}: the checkpoint was written by a run of {world} "
+                f"process(es), this one has {self.dist.world_size}; resume with the same "
+                "torchrun size (each rank continues its own envs)"
+            )
+        rs = st if self.dist.rank == 0 else st["ranks"][self.dist.rank - 1]
         try:
             self.agent.load_state_dict(st["model"])
             self.ppo.optimizer.load_state_dict(st["optimizer"])
-            self.env.set_state(st["env_state"])
+            self.env.set_state(rs["env_state"])
         except (RuntimeError, ValueError, KeyError) as e:
             raise CheckpointError(
                 f"run directory {self.run_dir}: the checkpoint does not fit this run: {e}"
             ) from None
         self.update, self.frames, self.best_spl = st["update"], st["frames"], st["best_spl"]
-        self.sample_gen.set_state(st["sample_gen"])
-        self.mb_gen.set_state(st["mb_gen"])
-        torch.set_rng_state(st["torch_rng"])
-        np.random.set_state(st["numpy_rng"])
-        random.setstate(st["python_rng"])
-        self.obs, self.info = dict(st["obs"]), dict(st["info"])
-        self.hidden = st["hidden"].to(self.device)
-        self.prev_done = st["prev_done"].copy()
-        self.ep_return = st["ep_return"].copy()
+        self.sample_gen.set_state(rs["sample_gen"])
+        self.mb_gen.set_state(rs["mb_gen"])
+        torch.set_rng_state(rs["torch_rng"])
+        np.random.set_state(rs["numpy_rng"])
+        random.setstate(rs["python_rng"])
+        self.obs, self.info = dict(rs["obs"]), dict(rs["info"])
+        self.hidden = rs["hidden"].to(self.device)
+        self.prev_done = rs["prev_done"].copy()
+        self.ep_return = rs["ep_return"].copy()
         self.recent = deque(st["recent"], maxlen=100)
 
     # ---------- one update ----------
@@ -322,19 +426,11 @@ class Trainer:
         agent.eval()
         for t in range(st.steps):
             t0 = time.perf_counter()
-            x = obs_to_torch(self.obs, self.info, keys, self.device)
-            first = torch.from_numpy(np.asarray(self.info["is_first"], dtype=bool)).to(self.device)
             valid = ~self.prev_done
-            on_t = np.asarray(self.info["on_target"], dtype=bool)
-            st.insert_obs(
-                t,
-                x,
-                first,
-                torch.from_numpy(valid).to(self.device),
-                torch.from_numpy(on_t).to(self.device),
-            )
+            x, first, valid_t, on_t = self._step_inputs(keys, valid)
+            st.insert_obs(t, x, first, valid_t, on_t)
             with torch.inference_mode():
-                out = agent(x, self.hidden, first.view(1, n))
+                out = self.forward(x, self.hidden, first.view(1, n))
                 logp_all = torch.log_softmax(out.logits.float(), dim=-1)
                 action = torch.multinomial(logp_all.exp().cpu(), 1, generator=self.sample_gen)
                 logp = logp_all.gather(1, action.to(self.device)).squeeze(1)
@@ -373,11 +469,13 @@ class Trainer:
             learn_s += t1 - t0
         t0 = time.perf_counter()
         with torch.inference_mode():
-            x = obs_to_torch(self.obs, self.info, keys, self.device)
-            first = torch.from_numpy(np.asarray(self.info["is_first"], dtype=bool)).to(self.device)
-            last_value = agent(x, self.hidden, first.view(1, n)).value.float()
+            x, first, _, _ = self._step_inputs(keys, ~self.prev_done)
+            last_value = self.forward(x, self.hidden, first.view(1, n)).value.float()
         st.compute_returns(last_value.clone(), self.cfg.ppo.gamma, self.cfg.ppo.gae_lambda)
         learn_s += time.perf_counter() - t0
+        if self.dist.enabled:  # every rank logs (and keeps in `recent`) all ranks' episodes
+            finished = [e for part in self.dist.all_gather(finished) for e in part]
+            stops, steps_valid = self.dist.sum([stops, steps_valid])
         self.recent.extend(finished)
         return {
             "episodes": finished,
@@ -385,6 +483,22 @@ class Trainer:
             "act_s": learn_s,
             "stop_frac": stops / max(steps_valid, 1),
         }
+
+    def _step_inputs(self, keys, valid: np.ndarray):
+        """(obs dict, is_first, valid, on_target) of the current step on the device. CUDA:
+        one pinned, non-blocking copy of all of them; CPU: views of the numpy arrays."""
+        info = self.info
+        if self.staging is not None:
+            arrays = {k: info[k] if k in INFO_OBS else self.obs[k] for k in keys}
+            arrays["_first"] = np.asarray(info["is_first"], dtype=bool)
+            arrays["_valid"] = valid
+            arrays["_on_target"] = np.asarray(info["on_target"], dtype=bool)
+            d = self.staging(arrays)
+            return {k: d[k] for k in keys}, d["_first"], d["_valid"], d["_on_target"]
+        x = obs_to_torch(self.obs, info, keys, self.device)
+        first = torch.from_numpy(np.asarray(info["is_first"], dtype=bool)).to(self.device)
+        on_t = torch.from_numpy(np.asarray(info["on_target"], dtype=bool)).to(self.device)
+        return x, first, torch.from_numpy(valid).to(self.device), on_t
 
     def train_update(self) -> dict:
         t0 = time.perf_counter()
@@ -395,19 +509,34 @@ class Trainer:
         self.update += 1
         self.frames += self.frames_per_update
         eps = roll["episodes"]
-        rec = {
-            "update": self.update,
-            "frames": self.frames,
-            **{f"loss/{k}": v for k, v in stats.items()},
+        times = {
             "time/env_s": roll["env_s"],
             "time/act_s": roll["act_s"],
             "time/update_s": t2 - t1,
             "time/total_s": t2 - t0,
-            "fps": self.frames_per_update / (t2 - t0),
+        }
+        fps = self.frames_per_update / (t2 - t0)
+        if self.dist.enabled:
+            # Losses and times: the mean over ranks; frames/s: the sum of the ranks' own.
+            w, ks, ts = self.dist.world_size, list(stats), list(times)
+            vals = self.dist.sum([*stats.values(), *times.values(), fps / w, self.dist.reduce_s])
+            stats = {k: v / w for k, v in zip(ks, vals[: len(ks)], strict=True)}
+            times = {k: v / w for k, v in zip(ts, vals[len(ks) : -2], strict=True)}
+            fps = vals[-2]
+            times["time/allreduce_s"] = vals[-1] / w
+        self.dist.take_reduce_s()
+        rec = {
+            "update": self.update,
+            "frames": self.frames,
+            **{f"loss/{k}": v for k, v in stats.items()},
+            **times,
+            "fps": fps,
             "train/stop_frac": roll["stop_frac"],
             "train/episodes": len(eps),
             "torch_threads": self.threads,
         }
+        if self.dist.enabled:
+            rec["world_size"] = self.dist.world_size
         for k in ("reward", "success", "spl", "sna", "length"):
             if self.recent:
                 rec[f"train/{k}"] = float(np.mean([e[k] for e in self.recent]))
@@ -437,6 +566,8 @@ class Trainer:
 
     # ---------- the loop ----------
     def _log(self, rec: dict, fname: str = "metrics.jsonl") -> None:
+        if not self.dist.is_main:
+            return
         with open(self.run_dir / fname, "a") as f:
             f.write(json.dumps(rec) + "\n")
         if self.writer is not None:
@@ -447,12 +578,15 @@ class Trainer:
     def run(self, max_updates: int | None = None) -> dict:
         from tqdm import tqdm
 
-        try:
-            from torch.utils.tensorboard import SummaryWriter
+        main = self.dist.is_main
+        self.writer = None
+        if main:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
 
-            self.writer = SummaryWriter(str(self.run_dir / "tb"))
-        except ImportError:  # tensorboard not installed: JSONL only
-            self.writer = None
+                self.writer = SummaryWriter(str(self.run_dir / "tb"))
+            except ImportError:  # tensorboard not installed: JSONL only
+                pass
         c = self.cfg.train
         target = (
             self.total_updates
@@ -465,45 +599,63 @@ class Trainer:
             unit="fr",
             unit_scale=True,
             desc=f"train {self.cfg.model.agent}",
-            disable=not self.progress,
+            disable=not (self.progress and main),
             dynamic_ncols=True,
         )
         last = {}
         t_start = time.perf_counter()
         limit_s = c.max_minutes * 60.0
-        try:
-            while self.update < target:
-                if limit_s and time.perf_counter() - t_start > limit_s:
-                    print(
-                        f"savn: train.max_minutes ({c.max_minutes:g}) reached at update "
-                        f"{self.update}; stopping"
+        with distributed.StopSignals() as stop:
+            try:
+                while self.update < target:
+                    # At each update boundary: the time limit or a stop signal on any rank stops
+                    # every rank here (one tiny all-reduce under torchrun).
+                    over = bool(limit_s) and time.perf_counter() - t_start > limit_s
+                    n_over, n_sig = self.dist.sum([over, stop.received is not None])
+                    if n_sig:
+                        self.stopped_by = stop.name or "a stop signal on another rank"
+                        if main:
+                            print(
+                                f"savn: {self.stopped_by} received: saving a resumable state at "
+                                f"update {self.update} and stopping (continue with --resume)"
+                            )
+                        break
+                    if n_over:
+                        if main:
+                            print(
+                                f"savn: train.max_minutes ({c.max_minutes:g}) reached at update "
+                                f"{self.update}; stopping"
+                            )
+                        if c.eval_every and self.update % c.eval_every != 0:
+                            self._validate_and_keep_best()
+                        break
+                    rec = self.train_update()
+                    self._log(rec)
+                    last = rec
+                    bar.update(self.frames_per_update)
+                    bar.set_postfix(
+                        fps=f"{rec['fps']:.0f}",
+                        SR=f"{rec.get('train/success', 0):.2f}",
+                        stop=f"{rec['train/stop_frac']:.2f}",
                     )
-                    if c.eval_every and self.update % c.eval_every != 0:
+                    if c.eval_every and (
+                        self.update % c.eval_every == 0 or self.update == self.total_updates
+                    ):
                         self._validate_and_keep_best()
-                    break
-                rec = self.train_update()
-                self._log(rec)
-                last = rec
-                bar.update(self.frames_per_update)
-                bar.set_postfix(
-                    fps=f"{rec['fps']:.0f}",
-                    SR=f"{rec.get('train/success', 0):.2f}",
-                    stop=f"{rec['train/stop_frac']:.2f}",
-                )
-                if c.eval_every and (
-                    self.update % c.eval_every == 0 or self.update == self.total_updates
-                ):
-                    self._validate_and_keep_best()
-                if c.checkpoint_every and self.update % c.checkpoint_every == 0:
-                    self.save()
-        finally:
-            bar.close()
-        self.save()
+                    if c.checkpoint_every and self.update % c.checkpoint_every == 0:
+                        self.save()
+                self.save()
+            finally:
+                bar.close()
         if self.writer is not None:
             self.writer.close()
         return last
 
     def _validate_and_keep_best(self) -> None:
+        """Rank 0 validates and keeps the best weights; the other ranks go on to the next
+        collective and wait there."""
+        if not self.dist.is_main:
+            return
         t0 = time.perf_counter()
         s = self.validate()
         rec = {

@@ -263,6 +263,40 @@ fn scene_sets_are_disjoint() {
 }
 
 #[test]
+fn train_shards_partition_the_train_split_only() {
+    let full = SceneSetConfig::default();
+    let ids = |c: &SceneSetConfig, s: &str| c.split_ids(s).unwrap();
+    let mut seen = Vec::new();
+    for shard in 0..3 {
+        let c = SceneSetConfig {
+            num_shards: 3,
+            shard,
+            ..SceneSetConfig::default()
+        };
+        c.check().unwrap();
+        assert_eq!(ids(&c, "train").len(), 3);
+        assert_eq!(ids(&c, "val"), ids(&full, "val"));
+        assert_eq!(ids(&c, "test"), ids(&full, "test"));
+        seen.extend(ids(&c, "train"));
+    }
+    seen.sort();
+    assert_eq!(seen, ids(&full, "train"));
+    let bad = |num_shards, shard| SceneSetConfig {
+        num_shards,
+        shard,
+        ..SceneSetConfig::default()
+    };
+    for (c, field) in [
+        (bad(0, 0), "scenes.num_shards"),
+        (bad(10, 0), "scenes.num_shards"),
+        (bad(2, 2), "scenes.shard"),
+    ] {
+        let e = c.check().unwrap_err().to_string();
+        assert!(e.contains(field), "{e}");
+    }
+}
+
+#[test]
 fn dataset_bytes_are_deterministic_and_truncation_is_reported() {
     let s = generate(LayoutKind::Apartment, 1, "a").unwrap();
     let g = graph(&s);

@@ -121,18 +121,35 @@ def register(groups) -> None:
         "train",
         help="end-to-end training frames/s, env vs learner time",
         description="Run a few PPO updates and report frames/s end to end with the time split "
-        "between env steps, action selection and the PPO update.",
+        "between env steps, action selection, the PPO update and (distributed) the gradient "
+        "all-reduce. With --procs 1,2 each count runs under torchrun on this machine, the "
+        "cores split between its processes, each process with --envs envs.",
     )
     add_config_args(p)
     p.add_argument("--agent", choices=AGENTS, default="avnav-label")
     p.add_argument("--updates", type=int, default=3, help="measured updates (after 1 warm-up)")
-    p.add_argument("--envs", type=int, default=16)
+    p.add_argument("--envs", type=int, default=16, help="envs per process")
     p.add_argument("--device", default="auto")
+    p.add_argument(
+        "--procs",
+        default=None,
+        help="comma-separated process counts, e.g. 1,2 (each a torchrun run); default: this "
+        "process alone (or the torchrun it runs under)",
+    )
     p.add_argument("--out", "-o", default="runs/bench/train.json")
     p.set_defaults(func=cmd_bench_train)
 
 
 def cmd_train(args) -> int:
+    from savn.rl import distributed
+
+    try:
+        return _train(args)
+    finally:
+        distributed.shutdown()
+
+
+def _train(args) -> int:
     from savn.train import Trainer
 
     extra = setting_overrides(args.setting)
@@ -162,6 +179,15 @@ def cmd_train(args) -> int:
     t0 = time.perf_counter()
     last = t.run()
     dt = time.perf_counter() - t0
+    if not t.dist.is_main:
+        return 0
+    if t.stopped_by:
+        print(
+            f"stopped by {t.stopped_by} at update {t.update} ({t.frames} frames); resumable "
+            f"state in {t.run_dir / 'ckpt' / 'latest.pt'}: continue with "
+            f"`savn train --resume --run-dir {t.run_dir}`"
+        )
+        return 0
     print(
         f"trained {t.cfg.model.agent}: {t.frames} frames, {t.update} updates in {dt:.0f} s; "
         f"run directory {t.run_dir}"
@@ -277,7 +303,75 @@ def cmd_viz_curves(args) -> int:
     return 0
 
 
+def _parse_procs(text: str) -> list[int]:
+    from savn import ConfigError
+
+    try:
+        procs = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        procs = []
+    if not procs or min(procs) < 1:
+        raise ConfigError(f"--procs {text!r}: expected positive process counts, e.g. 1,2")
+    return procs
+
+
 def cmd_bench_train(args) -> int:
+    import os
+
+    from savn.rl import distributed
+
+    if args.procs is not None and "WORLD_SIZE" not in os.environ:
+        return _bench_procs(args, _parse_procs(args.procs))
+    try:
+        return _bench_one(args)
+    finally:
+        distributed.shutdown()
+
+
+def _bench_procs(args, procs: list[int]) -> int:
+    """One torchrun run of `savn bench train` per process count; a table of them."""
+    import subprocess
+    import sys
+
+    from savn import SavnError
+
+    out = Path(args.out)
+    runs = []
+    for n in procs:
+        part = out.with_name(f"{out.stem}-procs{n}.json")
+        cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone"]
+        cmd += [f"--nproc_per_node={n}", "-m", "savn", "bench", "train"]
+        cmd += ["--agent", args.agent, "--updates", str(args.updates), "--envs", str(args.envs)]
+        cmd += ["--device", args.device, "--out", str(part)]
+        if args.config:
+            cmd += ["--config", args.config]
+        for o in args.overrides:
+            cmd += ["--set", o]
+        print(f"procs {n}: {' '.join(cmd)}", flush=True)
+        r = subprocess.run(cmd)
+        if r.returncode != 0:
+            raise SavnError(f"bench train with {n} processes failed (exit status {r.returncode})")
+        runs.append(json.loads(part.read_text()))
+    base = runs[0]["frames_per_s"] / runs[0]["procs"]
+    for r in runs:
+        r["speedup_per_proc_vs_first"] = r["frames_per_s"] / r["procs"] / base
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"runs": runs}, indent=2) + "\n")
+    print(
+        f"{'procs':>5} {'frames/s':>9} {'env s':>7} {'act s':>7} {'update s':>8} "
+        f"{'allreduce s':>11}  threads env/torch"
+    )
+    for r in runs:
+        print(
+            f"{r['procs']:>5} {r['frames_per_s']:>9.0f} {r['env_s']:>7.2f} {r['act_s']:>7.2f} "
+            f"{r['update_s']:>8.2f} {r['allreduce_s']:>11.3f}  "
+            f"{r['env_threads']}/{r['torch_threads']}"
+        )
+    print(f"-> {out}")
+    return 0
+
+
+def _bench_one(args) -> int:
     import os
     import platform
     import tempfile
@@ -298,19 +392,25 @@ def cmd_bench_train(args) -> int:
         t = Trainer(cfg, Path(d) / "run", progress=False)
         t.train_update()  # warm-up: first traces, allocations
         recs = [t.train_update() for _ in range(args.updates)]
-    tot = sum(r["time/total_s"] for r in recs)
-    frames = t.frames_per_update * len(recs)
+    if not t.dist.is_main:
+        return 0
+    tot = sum(r["time/total_s"] for r in recs)  # the ranks' mean wall time per update
+    frames = t.frames_per_update * len(recs)  # all ranks' frames
     res = {
         "agent": args.agent,
+        "procs": t.dist.world_size,
         "envs": t.num_envs,
+        "envs_total": t.num_envs * t.dist.world_size,
         "sensors": t.cfg.env["sensors"],
         "device": str(t.device),
+        "env_threads": t.cfg.env["num_threads"],
         "torch_threads": t.threads,
         "updates": len(recs),
         "frames_per_s": frames / tot,
         "env_s": sum(r["time/env_s"] for r in recs),
         "act_s": sum(r["time/act_s"] for r in recs),
         "update_s": sum(r["time/update_s"] for r in recs),
+        "allreduce_s": sum(r.get("time/allreduce_s", 0.0) for r in recs),
         "total_s": tot,
         "machine": f"{platform.machine()} {os.cpu_count()} cpus",
         "load_avg": os.getloadavg(),
@@ -319,8 +419,9 @@ def cmd_bench_train(args) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2) + "\n")
     print(
-        f"{args.agent}, {t.num_envs} envs, {res['device']}: {res['frames_per_s']:.0f} frames/s end "
-        f"to end; env {res['env_s']:.1f} s, act {res['act_s']:.1f} s, PPO update "
-        f"{res['update_s']:.1f} s of {tot:.1f} s (load avg {res['load_avg'][0]:.2f})"
+        f"{args.agent}, {res['procs']} x {t.num_envs} envs, {res['device']}: "
+        f"{res['frames_per_s']:.0f} frames/s end to end; env {res['env_s']:.1f} s, act "
+        f"{res['act_s']:.1f} s, PPO update {res['update_s']:.1f} s (all-reduce "
+        f"{res['allreduce_s']:.2f} s) of {tot:.1f} s (load avg {res['load_avg'][0]:.2f})"
     )
     return 0

@@ -3,7 +3,11 @@ normalised over the rollout, Adam with linear LR and clip decay, gradient clippi
 learned agent. Agents add their own loss terms through `policy.aux_losses`; the stop loss
 (`ppo.stop_coef`) is the one training-time use of the privileged `on_target` flag. With the
 supervised Stop head (`model.stop_head`), PPO sees the Stop logit detached: the surrogate, the
-entropy bonus and the ratio move only the three moves, the stop loss alone moves Stop."""
+entropy bonus and the ratio move only the three moves, the stop loss alone moves Stop.
+
+Distributed (`savn.rl.distributed`): `dist` averages each minibatch's gradients over the ranks
+before clipping and normalises advantages with statistics over all ranks; one process, both
+are the identity, so this file has one loop for both."""
 
 from __future__ import annotations
 
@@ -12,6 +16,7 @@ from torch import nn
 from torch.distributions import Categorical
 
 from savn.models.policy import stop_loss as stop_loss_of
+from savn.rl.distributed import Dist
 
 
 def masked_mean(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -19,12 +24,18 @@ def masked_mean(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
 
 
 class PPO:
-    def __init__(self, policy: nn.Module, cfg, total_updates: int):
+    def __init__(
+        self, policy: nn.Module, cfg, total_updates: int, dist: Dist | None = None, forward=None
+    ):
+        """`forward`: the callable that runs `policy` (e.g. its `torch.compile`d version;
+        default the policy itself)."""
         self.policy = policy
+        self.forward = policy if forward is None else forward
         self.cfg = cfg
+        self.dist = Dist() if dist is None else dist
         self.total_updates = max(1, int(total_updates))
-        params = [p for p in policy.parameters() if p.requires_grad]
-        self.optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps)
+        self.params = [p for p in policy.parameters() if p.requires_grad]
+        self.optimizer = torch.optim.Adam(self.params, lr=cfg.lr, eps=cfg.adam_eps)
 
     def schedule(self, update: int) -> tuple[float, float]:
         """(lr, clip) for update number `update` (0-based): linear decay to 0 when enabled."""
@@ -36,7 +47,7 @@ class PPO:
     def losses(self, mb: dict, clip: float) -> tuple[torch.Tensor, dict]:
         """The total loss of one minibatch and its terms (detached floats)."""
         cfg = self.cfg
-        out = self.policy(mb["obs"], mb["h0"], mb["first"])
+        out = self.forward(mb["obs"], mb["h0"], mb["first"])
         w = mb["valid"].float()
         dist = Categorical(logits=out.ppo_logits.float())
         logp = dist.log_prob(mb["actions"])
@@ -74,8 +85,9 @@ class PPO:
         if cfg.norm_adv:
             valid = storage.valid
             a = storage.advantages[valid]
-            if a.numel() > 1:
-                storage.advantages[valid] = (a - a.mean()) / (a.std() + 1e-5)
+            stats = self.dist.mean_std(a)  # over every rank's rollout; None: < 2 values
+            if stats is not None:
+                storage.advantages[valid] = (a - stats[0]) / (stats[1] + 1e-5)
         self.policy.train()
         sums: dict[str, float] = {}
         count = 0
@@ -85,12 +97,8 @@ class PPO:
                 loss, terms = self.losses(mb, clip)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
-                grad_norm += float(
-                    nn.utils.clip_grad_norm_(
-                        [p for p in self.policy.parameters() if p.requires_grad],
-                        cfg.max_grad_norm,
-                    )
-                )
+                self.dist.average_gradients(self.params)
+                grad_norm += float(nn.utils.clip_grad_norm_(self.params, cfg.max_grad_norm))
                 self.optimizer.step()
                 for k, v in terms.items():
                     sums[k] = sums.get(k, 0.0) + v

@@ -11,6 +11,7 @@ future; a *terminated* one (Stop) bootstraps nothing.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 
@@ -80,3 +81,53 @@ class RolloutStorage:
                 "advantages": self.advantages[:, idx].flatten(),
                 "returns": self.returns[:, idx].flatten(),
             }
+
+
+class PinnedStaging:
+    """Moves a step's inputs (a dict of numpy arrays: the observations and the step's flags)
+    to the GPU in one pinned, non-blocking copy: every array is packed into one page-locked
+    host buffer, laid out once at the first step, and the device tensors returned are views
+    of one device buffer (valid until the next call; `RolloutStorage.insert_obs` copies them).
+    The copy of step t has finished before step t+1 writes the host buffer (an event waits
+    for it), so the buffer is reused without a race."""
+
+    ALIGN = 64
+
+    def __init__(self, device):
+        self.device = torch.device(device)
+        self.layout = None
+        self.event = None
+
+    def _lay_out(self, arrays: dict) -> None:
+        layout, off = {}, 0
+        for k, a in arrays.items():
+            a = np.asarray(a)
+            dtype = torch.from_numpy(np.empty(0, dtype=a.dtype)).dtype
+            off = -(-off // self.ALIGN) * self.ALIGN
+            layout[k] = (off, a.nbytes, tuple(a.shape), dtype)
+            off += a.nbytes
+        self.layout = layout
+        self.host = torch.empty(max(off, 1), dtype=torch.uint8, pin_memory=True)
+        self.dev = torch.empty(max(off, 1), dtype=torch.uint8, device=self.device)
+
+        def views(buf):
+            return {
+                k: buf[o : o + n].view(dt).view(shape) for k, (o, n, shape, dt) in layout.items()
+            }
+
+        self.host_views, self.dev_views = views(self.host), views(self.dev)
+
+    def __call__(self, arrays: dict) -> dict:
+        if self.layout is None:
+            self._lay_out(arrays)
+        elif self.event is not None:
+            self.event.synchronize()
+        for k, v in self.host_views.items():
+            a = np.asarray(arrays[k])
+            if a.shape != v.shape:
+                raise ValueError(f"staging `{k}`: shape {a.shape}, laid out for {tuple(v.shape)}")
+            v.copy_(torch.from_numpy(np.ascontiguousarray(a)))
+        self.dev.copy_(self.host, non_blocking=True)
+        self.event = torch.cuda.Event()
+        self.event.record()
+        return self.dev_views

@@ -20,6 +20,11 @@ pub struct SceneSetConfig {
     /// Layout kinds the scenes cycle through (`apartment`, `office`, `hotel`, `room`); empty
     /// means the default Replica-like cycle (apartment, office, apartment, hotel, apartment, room).
     pub kinds: Vec<String>,
+    /// Distributed training: the train split keeps the scenes k (counted within the split) with
+    /// k % num_shards == shard, so each rank trains on its own scenes; val and test are never
+    /// sharded. 1 = no sharding. Scene ids and geometry do not depend on the shard.
+    pub num_shards: usize,
+    pub shard: usize,
 }
 
 impl Default for SceneSetConfig {
@@ -31,6 +36,8 @@ impl Default for SceneSetConfig {
             val: 4,
             test: 5,
             kinds: Vec::new(),
+            num_shards: 1,
+            shard: 0,
         }
     }
 }
@@ -74,6 +81,25 @@ impl SceneSetConfig {
                 ));
             }
         }
+        if self.num_shards == 0 || self.num_shards > self.train.max(1) {
+            return Err(SimError::config(
+                "scenes.num_shards",
+                format!(
+                    "expected 1..={} (at most one shard per train scene), got {}",
+                    self.train.max(1),
+                    self.num_shards
+                ),
+            ));
+        }
+        if self.shard >= self.num_shards {
+            return Err(SimError::config(
+                "scenes.shard",
+                format!(
+                    "expected < scenes.num_shards ({}), got {}",
+                    self.num_shards, self.shard
+                ),
+            ));
+        }
         Ok(())
     }
 
@@ -100,7 +126,13 @@ impl SceneSetConfig {
                 ))
             }
         };
+        let shards = if split == "train" {
+            self.num_shards.max(1)
+        } else {
+            1
+        };
         Ok((lo..lo + n)
+            .filter(|i| (i - lo) % shards == self.shard % shards)
             .map(|i| {
                 (
                     i,
