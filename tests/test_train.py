@@ -9,6 +9,8 @@ import json
 import numpy as np
 import pytest
 import torch
+from conftest import TINY_TRAIN as TINY
+from conftest import tiny_train as tiny
 from savn import ConfigError
 from savn.config import load_config
 from savn.models import LEARNED, build_agent
@@ -17,35 +19,6 @@ from savn.models.unet import UNetExtractor, load_extractor, save_extractor
 from savn.rl.checkpoint import CheckpointError, load_checkpoint, save_atomic
 from savn.rl.ppo import PPO
 from savn.rl.storage import RolloutStorage
-
-# Small, fast settings: two single-room train scenes, cheap acoustics, 2 envs x 8 steps.
-TINY = {
-    "env": {
-        "scenes": {"train": 2, "val": 1, "test": 1, "kinds": ["room"]},
-        "episode": {"num_sources": 2},
-        "sensors": ["audio"],
-        "audio": {"rays": 100, "ism_order": 1},
-        "vision": {"width": 48, "height": 48},
-        "num_threads": 1,
-    },
-    "model": {"visual": []},
-    "ppo": {"rollout_steps": 8, "epochs": 2, "num_minibatches": 2},
-    "train": {
-        "frames": 48,
-        "num_envs": 2,
-        "eval_every": 0,
-        "checkpoint_every": 1,
-        "torch_threads": 1,
-        "device": "cpu",
-    },
-}
-
-
-def tiny(**sections) -> dict:
-    d = json.loads(json.dumps(TINY))
-    for sec, vals in sections.items():
-        d.setdefault(sec, {}).update(vals)
-    return d
 
 
 @pytest.fixture(scope="module")
