@@ -159,3 +159,41 @@ def test_python_dash_m_savn_is_the_cli():
         [sys.executable, "-m", "savn", "--version"], capture_output=True, text=True, timeout=120
     )
     assert r.returncode == 0 and r.stdout.startswith("savn "), r.stderr
+
+
+def test_advantage_statistics_pool_the_ranks_values(tmp_path):
+    import torch.distributed as tdist
+    from savn.rl.distributed import Dist
+
+    x = torch.randn(1000, generator=torch.Generator().manual_seed(0)) * 3 + 1
+    one = Dist()  # one process: exactly the old x.mean(), x.std()
+    m, s = one.mean_std(x)
+    assert torch.equal(m, x.mean()) and torch.equal(s, x.std())
+    assert one.mean_std(x[:1]) is None
+    store = f"file://{tmp_path / 'store'}"
+    tdist.init_process_group("gloo", init_method=store, rank=0, world_size=1)
+    try:
+        # A group of one with `Dist` told there are more ranks: the all-reduce then sums this
+        # rank's (sum, sum of squares, count) alone, so the pooled formula must give x's own.
+        m2, s2 = Dist(world_size=2, backend="gloo").mean_std(x)
+    finally:
+        tdist.destroy_process_group()
+    assert float(m2) == pytest.approx(float(x.mean()), rel=1e-6)
+    assert float(s2) == pytest.approx(float(x.std()), rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    "environ, match",
+    [
+        ({"WORLD_SIZE": "2", "RANK": "2", "LOCAL_RANK": "0"}, "RANK=2, WORLD_SIZE=2"),
+        ({"WORLD_SIZE": "two"}, "WORLD_SIZE: expected an integer"),
+        ({"WORLD_SIZE": "2", "RANK": "1", "LOCAL_RANK": "1"}, "train.device.*cuda:LOCAL_RANK"),
+    ],
+)
+def test_bad_torchrun_settings_are_named(environ, match):
+    from savn import ConfigError
+    from savn.rl.distributed import init
+
+    device = "cuda:1" if "LOCAL_RANK" in environ and environ.get("RANK") == "1" else "cpu"
+    with pytest.raises(ConfigError, match=match):
+        init(device, environ=environ)

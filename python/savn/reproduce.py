@@ -212,6 +212,9 @@ class Reproduction:
                 extra.append(f"model.extractor_checkpoint={ext}")
             t = Trainer(self.setting_config(setting, extra), rd, progress=self.progress)
         t.run()
+        if t.stopped_by:  # preempted (SIGTERM / SIGUSR1): stop here, the next call resumes
+            print(f"savn: {rd}: stopped by {t.stopped_by}; run `savn reproduce` again to resume")
+            raise SystemExit(0)
         if t.update >= t.total_updates:
             write_json(rd / "done.json", {"budget": self.frames, "frames": t.frames})
         else:
