@@ -48,9 +48,12 @@ def test_sigkill_at_several_moments_then_resume_ends_like_an_uninterrupted_run(t
             env=env,
             cwd=ROOT,
         )
-        deadline = time.monotonic() + 300
+        deadline = time.monotonic() + 900
         while lines(metrics) < k and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.02)
+        if lines(metrics) < k:
+            proc.kill()
+            pytest.fail(f"update {k} not logged in time:\n{proc.communicate()[0][-3000:]}")
         time.sleep(rng.uniform(0.0, 0.25))
         proc.kill()
         out, _ = proc.communicate()

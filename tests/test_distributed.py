@@ -21,7 +21,7 @@ from savn.rl.checkpoint import load_checkpoint
 
 WORKER = Path(__file__).with_name("dist_worker.py")
 FRAMES_PER_UPDATE = 8 * 2 * 2  # rollout steps x envs per rank x ranks
-TIMEOUT_S = 400
+TIMEOUT_S = 900  # per torchrun call; a loaded 2-core machine took 400+ s for 2 updates
 
 
 def torchrun(args, nproc=2):
