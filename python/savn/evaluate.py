@@ -18,13 +18,16 @@ import torch
 from savn.config import Config, env_value, load_config
 from savn.fileio import write_jsonl
 
+# Policy inputs (and training targets) that come from the info dict, not the observations.
+INFO_OBS = ("classes_present", "on_target", "is_first", "goal")
+
 
 def obs_to_torch(obs: dict, info: dict, keys, device: torch.device) -> dict:
     """The entries `keys` of an env step (observations, or `classes_present` from the info)
     as tensors on `device`: zero-copy on the CPU; pinned, non-blocking copies on CUDA."""
     out = {}
     for k in keys:
-        src = info[k] if k in ("classes_present", "on_target", "is_first", "goal") else obs[k]
+        src = info[k] if k in INFO_OBS else obs[k]
         t = torch.from_numpy(np.ascontiguousarray(src))
         if device.type == "cuda":
             t = t.pin_memory().to(device, non_blocking=True)
