@@ -535,8 +535,8 @@ fn band_energies(
         }
         for a in tr.arrivals(sa, sa.receivers[i]) {
             let k = ((a.delay / tr.hist.bin_s) as usize).min(tr.hist.bins - 1);
-            for b in 0..NUM_BANDS {
-                decay[k][b] += a.gain[b] * a.gain[b] / n;
+            for (d, g) in decay[k].iter_mut().zip(a.gain.iter()) {
+                *d += g * g / n;
             }
         }
     }
