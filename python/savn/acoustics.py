@@ -32,7 +32,7 @@ class AudioSettings:
     """Engine settings (the `audio` section of the env config); `None` keeps the default."""
 
     rir_seconds: float | None = None
-    """RIR length in seconds (default 0.5; the tail beyond is faded out)."""
+    """RIR length in seconds (default 1.0; the tail beyond is faded out)."""
     ism_order: int | None = None
     """Image-source order over walls, floor and ceiling (default 3)."""
     rays: int | None = None

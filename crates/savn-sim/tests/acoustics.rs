@@ -940,22 +940,13 @@ fn generated_rooms_reverberate_like_furnished_rooms() {
             }
         }
     }
+    // Living rooms alone too (Everest & Pohlmann's living rooms: 0.35-0.69 s).
     let ranges = [
         ("dwelling", 0.3, 0.8),
+        ("living room", 0.3, 0.8),
         ("office", 0.3, 0.8),
         ("bathroom", 0.6, 1.4),
     ];
-    // Living rooms alone are reported, not yet held to 0.3-0.8 s: the first session of this
-    // measured their median at 0.84 s on branch acoustics2; their calibration is still open.
-    if let Some(v) = per.get("living room") {
-        let mut v = v.clone();
-        v.sort_by(f64::total_cmp);
-        eprintln!(
-            "living rooms: median T30(1 kHz) {:.2} s over {} rooms",
-            v[v.len() / 2],
-            v.len()
-        );
-    }
     let mut report = Vec::new();
     let mut ok = true;
     for (name, lo, hi) in ranges {
@@ -986,8 +977,9 @@ fn default_rir_length_keeps_the_decay_down_to_minus_30_db() {
         rir_seconds: 2.5,
         ..AudioConfig::default()
     };
-    let cut_at = 0.9 * AudioConfig::default().rir_seconds;
-    let mut cut_db = Vec::new();
+    let lengths = [0.5, 0.75, 1.0, 1.25, 1.5, 2.0];
+    let default = AudioConfig::default().rir_seconds;
+    let mut cut_db: Vec<Vec<f64>> = vec![Vec::new(); lengths.len() + 1];
     let runs = [
         (LayoutKind::Apartment, 0..4u64),
         (LayoutKind::Office, 0..1),
@@ -1022,25 +1014,35 @@ fn default_rir_length_keeps_the_decay_down_to_minus_30_db() {
                         e[i] += a.gain.iter().map(|g| g * g).sum::<f64>();
                     }
                     let total: f64 = e.iter().sum();
-                    let k0 = (cut_at / tr.hist.bin_s).floor() as usize;
-                    let cut: f64 = e[k0.min(e.len())..].iter().sum();
-                    if total > 0.0 {
-                        cut_db.push(10.0 * (cut / total).max(1e-12).log10());
+                    if total <= 0.0 {
+                        continue;
+                    }
+                    for (k, &l) in lengths.iter().chain([default].iter()).enumerate() {
+                        let k0 = (0.9 * l / tr.hist.bin_s).floor() as usize;
+                        let cut: f64 = e[k0.min(e.len())..].iter().sum();
+                        cut_db[k].push(10.0 * (cut / total).max(1e-12).log10());
                     }
                 }
             }
         }
     }
-    cut_db.sort_by(f64::total_cmp);
-    let q = |f: f64| cut_db[((cut_db.len() - 1) as f64 * f).round() as usize];
-    let report = format!(
-        "{} pairs, cut-off energy re total: median {:.1} dB, 95 % {:.1} dB, 99 % {:.1} dB, max {:.1} dB",
-        cut_db.len(),
-        q(0.5),
-        q(0.95),
-        q(0.99),
-        q(1.0)
-    );
+    let mut report = String::new();
+    let mut q95 = 0.0;
+    for (k, &l) in lengths.iter().chain([default].iter()).enumerate() {
+        let v = &mut cut_db[k];
+        v.sort_by(f64::total_cmp);
+        let q = |f: f64| v[((v.len() - 1) as f64 * f).round() as usize];
+        report += &format!(
+            "\n{l} s: {} pairs, cut-off energy re total: median {:.1} dB, 95 % {:.1} dB, \
+             99 % {:.1} dB, max {:.1} dB",
+            v.len(),
+            q(0.5),
+            q(0.95),
+            q(0.99),
+            q(1.0)
+        );
+        q95 = q(0.95);
+    }
     eprintln!("{report}");
-    assert!(q(0.95) < -30.0, "{report}");
+    assert!(q95 < -30.0, "default {default} s:{report}");
 }

@@ -50,7 +50,9 @@ pub const AIR_DB_PER_M: [f64; 7] = [0.0004, 0.0010, 0.0019, 0.0037, 0.0097, 0.03
 pub struct AudioConfig {
     /// Sample rate of clips and RIRs (Hz). Only 16000 is supported by the spectrogram recipe.
     pub sample_rate: u32,
-    /// RIR length in seconds (the tail beyond is truncated with a fade).
+    /// RIR length in seconds (the tail beyond is truncated with a fade). The default, 1 s, keeps
+    /// the energy cut off below -30 dB of the total for 95 % of node pairs in generated scenes
+    /// (`default_rir_length_keeps_the_decay_down_to_minus_30_db`; 0.5 s cut -14.5 dB there).
     pub rir_seconds: f64,
     /// Image-source order over walls, floor and ceiling (0 = direct sound only).
     pub ism_order: u32,
@@ -78,7 +80,7 @@ impl Default for AudioConfig {
     fn default() -> Self {
         AudioConfig {
             sample_rate: 16000,
-            rir_seconds: 0.5,
+            rir_seconds: 1.0,
             ism_order: 3,
             rays: 2000,
             receiver_radius: 0.5,
