@@ -528,15 +528,15 @@ fn band_energies(
     let mut decay = vec![[0.0; NUM_BANDS]; tr.hist.bins];
     for i in rcvs {
         let h = tr.hist.receiver(i);
-        for (k, d) in decay.iter_mut().enumerate() {
-            for b in 0..NUM_BANDS {
-                d[b] += f64::from(h[k * NUM_BANDS + b]) / n;
+        for (d, hk) in decay.iter_mut().zip(h.chunks(NUM_BANDS)) {
+            for (db, &hb) in d.iter_mut().zip(hk) {
+                *db += f64::from(hb) / n;
             }
         }
         for a in tr.arrivals(sa, sa.receivers[i]) {
             let k = ((a.delay / tr.hist.bin_s) as usize).min(tr.hist.bins - 1);
-            for b in 0..NUM_BANDS {
-                decay[k][b] += a.gain[b] * a.gain[b] / n;
+            for (db, g) in decay[k].iter_mut().zip(&a.gain) {
+                *db += g * g / n;
             }
         }
     }

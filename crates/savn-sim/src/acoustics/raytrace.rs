@@ -636,8 +636,8 @@ pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> His
                     }
                     let a = &g.absorption[mat];
                     let s = &g.scattering[mat];
-                    for k in 0..NUM_BANDS {
-                        ray.energy[k] *= 1.0 - a[k];
+                    for (e, a) in ray.energy.iter_mut().zip(a) {
+                        *e *= 1.0 - a;
                     }
                     // Below -60 dB in every band (the usual RIR dynamic range) the ray is dropped.
                     if ray.energy.iter().all(|&e| e < ray.floor) {
