@@ -96,6 +96,7 @@ def test_one_reverberant_octave_t30_matches_pyroomacoustics():
         a, b = _octave_t30(ours, fc), _octave_t30(theirs, fc)
         ok &= abs(a / b - 1) <= 0.15
         report.append(f"{fc} Hz: savn {a:.2f} s, pyroomacoustics {b:.2f} s")
+    print("; ".join(report))
     assert ok, "; ".join(report)
 
 
