@@ -28,7 +28,6 @@ def lines(path) -> int:
 
 
 def test_sigkill_at_several_moments_then_resume_ends_like_an_uninterrupted_run(tmp_path):
-    from savn.train import Trainer
 
     updates = 16
     cfg = tiny_train(train={"frames": FRAMES_PER_UPDATE * updates})
@@ -64,8 +63,12 @@ def test_sigkill_at_several_moments_then_resume_ends_like_an_uninterrupted_run(t
     assert logged == list(range(1, updates + 1))  # every update once, in order
     assert not list((run / "ckpt").glob(".*.tmp-*"))
     done = load_checkpoint(run / "ckpt" / "latest.pt")
-    ref = Trainer(load_config(cfg), tmp_path / "ref", progress=False)
-    ref.run()
+    # The uninterrupted reference runs as the killed runs did: a `savn train` process with the
+    # same environment (an in-process run differs in the last bits: other OpenMP settings).
+    ref = [sys.executable, "-m", "savn", "train", "--config", str(tmp_path / "tiny.yaml")]
+    ref += ["--run-dir", str(tmp_path / "ref"), "--no-progress"]
+    r = subprocess.run(ref, capture_output=True, text=True, env=env, cwd=ROOT)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     want = load_checkpoint(tmp_path / "ref" / "ckpt" / "latest.pt")
     assert done["update"] == want["update"] == updates
     for k, v in want["model"].items():
