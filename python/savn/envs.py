@@ -145,7 +145,7 @@ class SavnVectorEnv(gym.vector.VectorEnv):
     def check_actions(self, actions) -> np.ndarray:
         a = np.asarray(actions)
         if a.dtype.kind not in "iu":
-            if a.dtype.kind == "f" and np.all(np.isfinite(a)) and np.all(a == np.round(a)):
+            if a.dtype.kind == "f" and np.all(np.abs(a) <= 2**53) and np.all(a == np.round(a)):
                 a = a.astype(np.int64)
             else:
                 raise ActionError(
