@@ -10,6 +10,7 @@ from collections import deque
 import numpy as np
 import pytest
 import savn
+from conftest import tiny_train
 from savn.config import load_config
 from savn.trajectories import Navigator
 
@@ -23,27 +24,12 @@ NAV = {
     }
 }
 
-# The tiny training settings of tests/test_train.py.
-TINY = {
-    "env": {
-        "scenes": {"train": 2, "val": 1, "test": 1, "kinds": ["room"]},
-        "episode": {"num_sources": 2},
-        "sensors": ["audio"],
-        "audio": {"rays": 100, "ism_order": 1},
-        "vision": {"width": 48, "height": 48},
-        "num_threads": 1,
-    },
-    "model": {"visual": []},
-    "ppo": {"rollout_steps": 8, "epochs": 1, "num_minibatches": 2},
-    "train": {
-        "num_envs": 2,
-        "eval_every": 0,
-        "checkpoint_every": 1,
-        "torch_threads": 1,
-        "device": "cpu",
-    },
-    "eval": {"num_envs": 2, "split": "test"},
-    "extractor": {
+# The tiny training settings of tests/conftest.py, with one PPO epoch, no frame budget (the
+# reproduce tests pass --frames), test-split evaluation and a tiny extractor.
+TINY = tiny_train(
+    ppo={"epochs": 1},
+    eval={"num_envs": 2, "split": "test"},
+    extractor={
         "train_examples": 16,
         "val_examples": 8,
         "epochs": 1,
@@ -51,7 +37,8 @@ TINY = {
         "base_channels": 8,
         "num_sources": [2],
     },
-}
+)
+del TINY["train"]["frames"]
 
 
 # ---------- hand-built episodes ----------
