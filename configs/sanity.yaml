@@ -17,10 +17,6 @@ model: {agent: avnav-label, visual: [], goal_coef: 0.25}
 # state where the target is; the supervised Stop head removes the collapse the large entropy
 # bonus guarded against, so the sanity run uses habitat's PointNav value.
 ppo: {entropy_coef: 0.02}
-# SoundSpaces' entropy bonus (0.2) kept the three moves near uniform for 388 k frames (RESULTS.md);
-# the supervised Stop head removes the collapse it guarded against, so the sanity run uses
-# habitat's PointNav value.
-ppo: {entropy_coef: 0.02}
 train:
   frames: 720000
   num_envs: 8          # 1200 frames per update (SoundSpaces' Replica runs: 5 envs, 750)

@@ -170,6 +170,20 @@ def test_set_accepts_exponent_numbers():
         load_config(None, ["train.num_envs=2.7"])
 
 
+def test_config_file_with_a_repeated_key_is_rejected(tmp_path):
+    # PyYAML keeps the last of two equal keys silently: the first `ppo:` section's fields
+    # would be dropped without a word.
+    p = tmp_path / "c.yaml"
+    p.write_text("ppo: {entropy_coef: 0.02}\ntrain: {frames: 10}\nppo: {lr: 1.0e-4}\n")
+    with pytest.raises(savn.ConfigError, match=r"c.yaml.*duplicate key `ppo`"):
+        load_config(p)
+    p.write_text("ppo: {lr: 1.0e-4, lr: 2.0e-4}\n")
+    with pytest.raises(savn.ConfigError, match=r"duplicate key `lr`"):
+        load_config(p)
+    p.write_text("ppo: {entropy_coef: 0.02}\ntrain: {frames: 10}\n")
+    assert load_config(p).ppo.entropy_coef == 0.02
+
+
 def _scene_doc():
     return json.loads(savn.scene.shoebox(4, 3, 2.5).to_json())
 

@@ -393,6 +393,24 @@ def env_value(cfg: Config, key: str):
     return dflt if cur is None else cur
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """A safe loader that rejects a key given twice in one mapping (PyYAML keeps the last one
+    silently, so a repeated `ppo:` section would drop the first one's fields)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if not isinstance(key, (str, int, float, bool, type(None))):
+                continue  # the base constructor reports unhashable keys
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key `{key}`", key_node.start_mark
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
 def load_config(
     path: str | PathLike | dict | Config | None = None, overrides: list[str] | tuple = ()
 ) -> Config:
@@ -409,7 +427,7 @@ def load_config(
         if not p.is_file():
             raise FileNotFoundError(f"config file {p}: not found")
         try:
-            base = yaml.safe_load(p.read_text()) or {}
+            base = yaml.load(p.read_text(), Loader=_UniqueKeyLoader) or {}
         except yaml.YAMLError as e:
             raise ConfigError(f"config file {p}: invalid YAML: {e}") from None
         if not isinstance(base, dict):

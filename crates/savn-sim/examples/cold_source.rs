@@ -1,0 +1,90 @@
+//! Where a never-heard source's time goes: image sources, edge paths, the ray-traced tail,
+//! and the arrivals at one receiver, for sources on several nodes of a generated apartment.
+//!
+//! `RAYON_NUM_THREADS=1 cargo run --release -p savn-sim --example cold_source [SEED] [SOURCES]`
+//! (one core, as issue #10's target states; also a small input for `valgrind --tool=callgrind`).
+use std::time::Instant;
+
+use savn_sim::acoustics::engine::{SceneAcoustics, SourceTrace};
+use savn_sim::acoustics::ism::ImageTree;
+use savn_sim::acoustics::paths::EdgePaths;
+use savn_sim::acoustics::raytrace::{trace, TraceParams, TRANSMIT_SPLIT};
+use savn_sim::acoustics::{AudioConfig, SPEED_OF_SOUND};
+use savn_sim::episode::Source;
+use savn_sim::nav::{NavConfig, NavGraph};
+use savn_sim::scene::generate::{generate, LayoutKind};
+
+fn main() {
+    let args: Vec<u64> = std::env::args()
+        .skip(1)
+        .map(|a| a.parse().expect("usage: cold_source [SEED] [SOURCES]"))
+        .collect();
+    let seed = args.first().copied().unwrap_or(0);
+    let sources = args.get(1).copied().unwrap_or(5) as u32;
+    let scene = generate(LayoutKind::Apartment, seed, "cold").expect("scene");
+    let graph = NavGraph::build(&scene, &NavConfig::default()).expect("graph");
+    let cfg = AudioConfig::default();
+    let n = graph.num_nodes() as u32;
+    let receivers: Vec<[f64; 3]> = (0..n)
+        .map(|k| {
+            let p = graph.position(k);
+            [p[0], p[1], cfg.ear_height]
+        })
+        .collect();
+    let t = Instant::now();
+    let sa = SceneAcoustics::new(&scene, receivers);
+    let scene_ms = t.elapsed().as_secs_f64() * 1e3;
+    let params = TraceParams {
+        rays: cfg.rays,
+        radius: cfg.receiver_radius,
+        bin_s: cfg.hist_bin,
+        max_time: cfg.rir_seconds,
+        record_from: cfg.ism_order + 1,
+        seed: cfg.seed,
+        transmit_split: TRANSMIT_SPLIT,
+    };
+    let (mut ism, mut edges, mut rays, mut arr, mut whole) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
+    for k in 0..sources {
+        let node = (k * n / sources.max(1) + 3) % n;
+        let src = Source::on_node(&graph, node, 1.5, 0, 0).position;
+        let t = Instant::now();
+        let tree = ImageTree::new(
+            &sa.geom,
+            &sa.vis,
+            src,
+            cfg.ism_order,
+            SPEED_OF_SOUND * cfg.rir_seconds,
+        );
+        ism += ms(t);
+        let t = Instant::now();
+        let e = EdgePaths::new(&sa.geom, src, cfg.ear_height);
+        edges += ms(t);
+        let t = Instant::now();
+        let h = trace(&sa.geom, src, &sa.receivers, &params);
+        rays += ms(t);
+        std::hint::black_box((&tree, &e, &h));
+        let t = Instant::now();
+        let st = SourceTrace::new(&sa, &cfg, src);
+        let rcv = sa.receivers[((node + n / 2) % n) as usize];
+        whole += ms(t);
+        let t = Instant::now();
+        std::hint::black_box(st.arrivals(&sa, rcv));
+        arr += ms(t);
+    }
+    let m = f64::from(sources.max(1));
+    println!(
+        "apartment seed {seed}: {n} receivers, {} panels, {} boxes; scene setup {scene_ms:.1} ms",
+        sa.geom.panels.len(),
+        sa.geom.boxes.len()
+    );
+    println!(
+        "per source (mean of {sources}): image sources {:.2} ms, edge paths {:.2} ms, \
+         ray trace {:.2} ms; SourceTrace::new {:.2} ms, arrivals at one receiver {:.3} ms",
+        ism / m,
+        edges / m,
+        rays / m,
+        whole / m,
+        arr / m
+    );
+}
