@@ -36,9 +36,10 @@ class AudioSettings:
     ism_order: int | None = None
     """Image-source order over walls, floor and ceiling (default 3)."""
     rays: int | None = None
-    """Rays traced per source for the late tail (default 2000; 0 = no tail)."""
+    """Rays traced per source for the late tail (default 500; 0 = no tail)."""
     receiver_radius: float | None = None
-    """Receiver sphere radius of the ray tracer in metres (default 0.5)."""
+    """Half the largest cell edge of the ray-traced late field in metres (default 0.5: cells of
+    at most 1 m, interpolated at each receiver)."""
     ear_height: float | None = None
     """Height of the agent's ears in metres (default 1.5)."""
     head_radius: float | None = None

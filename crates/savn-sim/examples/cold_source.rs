@@ -41,7 +41,10 @@ fn main() {
         max_time: cfg.rir_seconds,
         record_from: cfg.ism_order + 1,
         seed: cfg.seed,
-        transmit_split: TRANSMIT_SPLIT,
+        transmit_split: std::env::var("SPLIT")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(TRANSMIT_SPLIT),
     };
     let (mut ism, mut edges, mut rays, mut arr, mut whole) = (0.0, 0.0, 0.0, 0.0, 0.0);
     let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;

@@ -131,6 +131,15 @@ pub fn render_rir_with_tail(
 ) -> Vec<Vec<f32>> {
     let fs = f64::from(cfg.sample_rate);
     let mut out = tail.to_vec();
+    // Causal: nothing before the first arrival (the tail's cell estimate reaches a little
+    // closer to the source than the receiver stands; `raytrace::Cells::support`).
+    if let Some(first) = arrivals.iter().map(|a| a.delay).reduce(f64::min) {
+        let k = ((first * fs).floor().max(0.0) as usize).min(cfg.rir_len());
+        for o in out.iter_mut() {
+            let k = k.min(o.len());
+            o[..k].fill(0.0);
+        }
+    }
     render_arrivals(kernels, arrivals, heading, head, fs, &mut out);
     for o in out.iter_mut() {
         fade_out(o, 0.1);

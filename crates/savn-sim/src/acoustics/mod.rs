@@ -6,8 +6,9 @@
 //!   occluded, the transmitted direct sound (wall transmission loss per band) and the shortest
 //!   diffracted path through openings / around free wall ends (Maekawa attenuation per vertex);
 //! - [`ism`]: specular image sources over walls, floor and ceiling, every segment validated;
-//! - [`raytrace`]: stochastic rays from the source to all receivers at once (receiver spheres),
-//!   per-band energy histograms of the late part (rays past the image-source order, or scattered);
+//! - [`raytrace`]: stochastic rays from the source to all receivers at once (track length per
+//!   room cell, interpolated at each receiver), per-band energy histograms of the late part (rays
+//!   past the image-source order, or scattered);
 //! - [`binaural`]: Woodworth ITD and Brown & Duda (1998) head shadow per discrete arrival, a
 //!   fractional-delay per-band kernel, and the diffuse tail as band noise decorrelated between ears;
 //! - [`cache`]: an LRU under a byte budget for per-source traces and per-pose RIR spectra;
@@ -58,7 +59,8 @@ pub struct AudioConfig {
     pub ism_order: u32,
     /// Rays traced per source for the late tail (0 = no tail).
     pub rays: u32,
-    /// Receiver sphere radius of the ray tracer (metres).
+    /// Half the largest edge of the ray tracer's cells (metres): rooms are split into cells
+    /// with edges of at most 2 x this, and receivers interpolate the cells around them.
     pub receiver_radius: f64,
     /// Histogram bin of the ray tracer (seconds).
     pub hist_bin: f64,
@@ -82,7 +84,7 @@ impl Default for AudioConfig {
             sample_rate: 16000,
             rir_seconds: 1.0,
             ism_order: 3,
-            rays: 2000,
+            rays: 500,
             receiver_radius: 0.5,
             hist_bin: 0.004,
             ear_height: 1.5,

@@ -1,7 +1,7 @@
 //! Stochastic ray tracing of the late reverberation: rays leave the source uniformly over the
 //! sphere, reflect off walls, lintels, furniture, floor and ceiling (energy x (1 - absorption) per
 //! band; with the surface's scattering probability the new direction is Lambertian, otherwise
-//! specular) and deposit energy into per-band histograms of every receiver sphere they cross.
+//! specular) and deposit their track length into per-band histograms of the cells they cross.
 //!
 //! Hybrid rule (as in pyroomacoustics' hybrid simulator): a ray's energy is recorded only once
 //! it has been scattered or has made more specular reflections than the image-source order, so
@@ -16,16 +16,16 @@
 //! (two walls: 2R, 70 dB or more down) and counts from its first reflection on: the image
 //! sources hold no path through a wall, and its straight part is the transmitted direct sound.
 //!
-//! Estimator: a ray of energy E crossing a sphere of radius R along a chord of length l adds
-//! E * l / V * 4 pi = 3 E l / R^3, which for the direct sound averages to 1 / d^2 (the energy
-//! of an arrival of amplitude 1 / d): histograms are in squared-sample units of the RIR.
-//!
-//! Receivers next to a wall: a sphere may reach through a wall (nodes stand 0.25 m from walls,
-//! the sphere's radius is 0.5 m). A chord counts only if its midpoint sees the receiver (no
-//! panel between them), so no energy from the far side of a wall is recorded; the estimator is
-//! then divided by the fraction of the sphere's volume that rays on the receiver's side can
-//! reach (not behind a panel, not inside furniture, between floor and ceiling), which keeps
-//! the diffuse-field level of such receivers unbiased.
+//! Estimator (track length per cell): every room's box is split evenly into cells with edges of at
+//! most 2 x `radius` (1 m by default); a ray of energy E travelling a length l inside a cell of
+//! free volume V (the box less the furniture in it) adds 4 pi E l / V, which for the direct sound
+//! averages to 1 / d^2 (the energy of an arrival of amplitude 1 / d), so histograms are in
+//! squared-sample units of the RIR. A receiver reads the trilinear interpolation of the cell
+//! centres of its own room (clamped at the room's faces): continuous in its position, and a
+//! cell never reaches through a wall, so no visibility test is needed. Every piece of every
+//! recorded segment counts (the receiver spheres this replaced counted the chords through 0.5 m
+//! spheres only), so 500 rays give the noise that 2 000 gave the spheres, at a quarter of the
+//! cost (issue 10; `examples/cold_source.rs`).
 
 use rand::Rng;
 use rayon::prelude::*;
@@ -36,6 +36,7 @@ use crate::util::rng_from;
 
 use super::paths::{transmission_db, xy, Geometry, P3};
 use super::{AIR_DB_PER_M, SPEED_OF_SOUND};
+use crate::scene::geom::P2;
 
 /// Rays are traced in this many interleaved chunks (in parallel when threads are free).
 const CHUNKS: u32 = 8;
@@ -45,6 +46,9 @@ const CHUNKS: u32 = 8;
 /// tau times the incident power): the engine's [`TraceParams::transmit_split`]. Lower is
 /// cheaper and noisier in the receiving room.
 pub const TRANSMIT_SPLIT: f64 = 0.1;
+
+/// Length of the pieces a recorded ray segment is split into for the cell estimate (metres).
+const SAMPLE_STEP: f64 = 0.5;
 
 /// One ray in flight.
 struct Ray {
@@ -94,168 +98,154 @@ impl Histograms {
     }
 }
 
-/// A uniform grid over the receivers' plan positions for segment queries.
-struct ReceiverGrid {
-    origin: [f64; 2],
-    cell: f64,
-    cols: usize,
-    rows: usize,
-    cells: Vec<Vec<u32>>,
-}
-
-impl ReceiverGrid {
-    fn new(receivers: &[P3], cell: f64) -> ReceiverGrid {
-        let mut lo = [f64::INFINITY; 2];
-        let mut hi = [f64::NEG_INFINITY; 2];
-        for p in receivers {
-            for k in 0..2 {
-                lo[k] = lo[k].min(p[k]);
-                hi[k] = hi[k].max(p[k]);
-            }
-        }
-        if receivers.is_empty() {
-            lo = [0.0; 2];
-            hi = [0.0; 2];
-        }
-        let cols = ((hi[0] - lo[0]) / cell).floor() as usize + 1;
-        let rows = ((hi[1] - lo[1]) / cell).floor() as usize + 1;
-        let mut cells = vec![Vec::new(); cols * rows];
-        for (i, p) in receivers.iter().enumerate() {
-            let c = ((p[0] - lo[0]) / cell).floor() as usize;
-            let r = ((p[1] - lo[1]) / cell).floor() as usize;
-            cells[r.min(rows - 1) * cols + c.min(cols - 1)].push(i as u32);
-        }
-        ReceiverGrid {
-            origin: lo,
-            cell,
-            cols,
-            rows,
-            cells,
-        }
-    }
-
-    /// Calls `f` for every receiver in a cell within `r` of the plan segment a-b (a superset of
-    /// the receivers whose sphere the segment can cross), row by row.
-    fn for_each_near(&self, a: [f64; 2], b: [f64; 2], r: f64, mut f: impl FnMut(u32)) {
-        let cy = |y: f64| ((y - self.origin[1]) / self.cell).floor();
-        let y_lo = a[1].min(b[1]) - r;
-        let y_hi = a[1].max(b[1]) + r;
-        let r0 = cy(y_lo).max(0.0);
-        let r1 = cy(y_hi).min(self.rows as f64 - 1.0);
-        if r1 < r0 {
-            return;
-        }
-        let dy = b[1] - a[1];
-        for row in r0 as usize..=r1 as usize {
-            // Part of the segment whose y lies in this row's band widened by r.
-            let band_lo = self.origin[1] + row as f64 * self.cell - r;
-            let band_hi = band_lo + self.cell + 2.0 * r;
-            let (t0, t1) = if dy.abs() < 1e-12 {
-                (0.0, 1.0)
-            } else {
-                let (u, v) = ((band_lo - a[1]) / dy, (band_hi - a[1]) / dy);
-                (u.min(v).max(0.0), u.max(v).min(1.0))
-            };
-            if t1 < t0 {
-                continue;
-            }
-            let xa = a[0] + t0 * (b[0] - a[0]);
-            let xb = a[0] + t1 * (b[0] - a[0]);
-            let cx = |x: f64| ((x - self.origin[0]) / self.cell).floor();
-            let c0 = cx(xa.min(xb) - r).max(0.0);
-            let c1 = cx(xa.max(xb) + r).min(self.cols as f64 - 1.0);
-            if c1 < c0 {
-                continue;
-            }
-            for c in c0 as usize..=c1 as usize {
-                for &i in &self.cells[row * self.cols + c] {
-                    f(i);
-                }
-            }
-        }
-    }
-}
-
-/// Per receiver: the panels that cut its sphere, and the estimator constant divided by the
-/// reachable fraction of the sphere's volume.
-struct ReceiverVis {
-    near: Vec<Vec<u32>>,
+/// The cells of the late-energy estimate: each room's box split evenly into cells with edges of
+/// at most `2 * radius` (`TraceParams::radius`), so a cell never reaches through a wall.
+pub struct Cells {
+    rooms: Vec<RoomCells>,
+    /// Per cell: the estimator constant 4 pi / (free volume in m^3).
     k_est: Vec<f64>,
 }
 
-/// Whether the segment p-q crosses panel `w` (the open segment, as in `Geometry::blocked`).
-#[inline]
-fn crosses_panel(w: &super::paths::Panel, p: P3, q: P3) -> bool {
-    match geom::segment_intersection(xy(p), xy(q), w.a, w.b) {
-        Some((t, _)) if t > 1e-9 && t < 1.0 - 1e-9 => {
-            let z = p[2] + t * (q[2] - p[2]);
-            z >= w.z0 && z <= w.z1
-        }
-        _ => false,
-    }
+struct RoomCells {
+    min: P2,
+    max: P2,
+    n: [usize; 3],
+    size: [f64; 3],
+    offset: usize,
 }
 
-impl ReceiverVis {
-    fn new(g: &Geometry, receivers: &[P3], r: f64) -> ReceiverVis {
-        // Sample points of the sphere: cell centres of an 11^3 grid over its bounding cube.
-        const N: usize = 11;
-        let offsets: Vec<P3> = (0..N * N * N)
-            .filter_map(|i| {
-                let f = |k: usize| ((k as f64 + 0.5) / N as f64 * 2.0 - 1.0) * r;
-                let p = [f(i % N), f(i / N % N), f(i / (N * N))];
-                (p[0] * p[0] + p[1] * p[1] + p[2] * p[2] <= r * r).then_some(p)
-            })
-            .collect();
-        let k0 = 3.0 / (r * r * r);
-        let mut near = Vec::with_capacity(receivers.len());
-        let mut k_est = Vec::with_capacity(receivers.len());
-        for &c in receivers {
-            let panels: Vec<u32> = g
-                .panels
-                .iter()
-                .enumerate()
-                .filter(|(_, w)| {
-                    geom::point_segment_dist(xy(c), w.a, w.b) < r
-                        && w.z0 < c[2] + r
-                        && w.z1 > c[2] - r
-                })
-                .map(|(i, _)| i as u32)
-                .collect();
-            let boxes: Vec<usize> = (0..g.boxes.len())
-                .filter(|&b| {
-                    let bx = &g.boxes[b];
-                    let q = [
-                        c[0].clamp(bx.min[0], bx.max[0]),
-                        c[1].clamp(bx.min[1], bx.max[1]),
-                    ];
-                    geom::dist(q, xy(c)) < r && bx.height > c[2] - r
-                })
-                .collect();
-            let open = c[2] - r > 0.0 && c[2] + r < g.ceiling;
-            let frac = if panels.is_empty() && boxes.is_empty() && open {
-                1.0
-            } else {
-                let seen = offsets
-                    .iter()
-                    .filter(|o| {
-                        let p = [c[0] + o[0], c[1] + o[1], c[2] + o[2]];
-                        p[2] > 0.0
-                            && p[2] < g.ceiling
-                            && !boxes.iter().any(|&b| {
-                                let bx = &g.boxes[b];
-                                geom::point_in_rect(xy(p), bx.min, bx.max) && p[2] < bx.height
-                            })
-                            && !panels
-                                .iter()
-                                .any(|&i| crosses_panel(&g.panels[i as usize], c, p))
-                    })
-                    .count();
-                (seen as f64 / offsets.len() as f64).max(0.05)
-            };
-            near.push(panels);
-            k_est.push(k0 / frac);
+impl Cells {
+    pub fn new(g: &Geometry, radius: f64) -> Cells {
+        let edge = 2.0 * radius;
+        let mut rooms = Vec::with_capacity(g.rooms.len());
+        let mut offset = 0;
+        for &(min, max, _) in &g.rooms {
+            let ext = [max[0] - min[0], max[1] - min[1], g.ceiling];
+            let n: [usize; 3] =
+                std::array::from_fn(|k| ((ext[k] / edge).ceil() as usize).clamp(1, 4096));
+            let size = std::array::from_fn(|k| ext[k] / n[k] as f64);
+            rooms.push(RoomCells {
+                min,
+                max,
+                n,
+                size,
+                offset,
+            });
+            offset += n[0] * n[1] * n[2];
         }
-        ReceiverVis { near, k_est }
+        let mut k_est = vec![0.0; offset];
+        for r in &rooms {
+            for iz in 0..r.n[2] {
+                for iy in 0..r.n[1] {
+                    for ix in 0..r.n[0] {
+                        let lo = [
+                            r.min[0] + ix as f64 * r.size[0],
+                            r.min[1] + iy as f64 * r.size[1],
+                            iz as f64 * r.size[2],
+                        ];
+                        let full = r.size[0] * r.size[1] * r.size[2];
+                        // Furniture takes part of the cell's volume.
+                        let taken: f64 = g
+                            .boxes
+                            .iter()
+                            .map(|b| {
+                                let o = |a0: f64, a1: f64, b0: f64, b1: f64| {
+                                    (a1.min(b1) - a0.max(b0)).max(0.0)
+                                };
+                                o(lo[0], lo[0] + r.size[0], b.min[0], b.max[0])
+                                    * o(lo[1], lo[1] + r.size[1], b.min[1], b.max[1])
+                                    * o(lo[2], lo[2] + r.size[2], 0.0, b.height)
+                            })
+                            .sum();
+                        let free = (full - taken).max(0.05 * full);
+                        k_est[r.offset + (iz * r.n[1] + iy) * r.n[0] + ix] =
+                            4.0 * std::f64::consts::PI / free;
+                    }
+                }
+            }
+        }
+        Cells { rooms, k_est }
+    }
+
+    pub fn len(&self) -> usize {
+        self.k_est.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.k_est.is_empty()
+    }
+
+    /// The room whose box holds the plan point `p`, trying `hint` first (the first room in
+    /// scene order otherwise, as `Geometry::floor_material`).
+    #[inline]
+    fn room_of(&self, p: P2, hint: usize) -> Option<usize> {
+        let inside = |r: &RoomCells| {
+            p[0] >= r.min[0] && p[0] <= r.max[0] && p[1] >= r.min[1] && p[1] <= r.max[1]
+        };
+        if self.rooms.get(hint).is_some_and(inside) {
+            return Some(hint);
+        }
+        self.rooms.iter().position(inside)
+    }
+
+    /// The cell of point `p` inside room `room`.
+    #[inline]
+    fn cell_in(&self, room: usize, p: P3) -> usize {
+        let r = &self.rooms[room];
+        let i = |v: f64, lo: f64, k: usize| (((v - lo) / r.size[k]) as usize).min(r.n[k] - 1);
+        let (ix, iy, iz) = (
+            i(p[0].max(r.min[0]), r.min[0], 0),
+            i(p[1].max(r.min[1]), r.min[1], 1),
+            i(p[2].max(0.0), 0.0, 2),
+        );
+        r.offset + (iz * r.n[1] + iy) * r.n[0] + ix
+    }
+
+    /// The largest distance between a receiver and a point of a cell its stencil reads
+    /// (1.5 cell diagonals of the largest cell).
+    pub fn support(&self) -> f64 {
+        self.rooms
+            .iter()
+            .map(|r| 1.5 * (r.size[0].powi(2) + r.size[1].powi(2) + r.size[2].powi(2)).sqrt())
+            .fold(0.0, f64::max)
+    }
+
+    /// The cell of `p`, if it lies in a room.
+    pub fn cell_of(&self, p: P3) -> Option<usize> {
+        self.room_of(xy(p), 0).map(|room| self.cell_in(room, p))
+    }
+
+    /// Trilinear interpolation between the centres of the cells of `p`'s room (clamped at
+    /// the room's faces, so no weight crosses a wall): eight (cell, weight) pairs, or none
+    /// outside every room. The estimate then varies continuously with the receiver's place.
+    pub fn stencil(&self, p: P3) -> Option<[(usize, f64); 8]> {
+        let room = self.room_of(xy(p), 0)?;
+        let r = &self.rooms[room];
+        let lo = [r.min[0], r.min[1], 0.0];
+        let axis = |k: usize| {
+            let f = ((p[k] - lo[k]) / r.size[k] - 0.5).clamp(0.0, (r.n[k] - 1) as f64);
+            let i0 = (f as usize).min(r.n[k] - 1);
+            let i1 = (i0 + 1).min(r.n[k] - 1);
+            (i0, i1, f - i0 as f64)
+        };
+        let (x, y, z) = (axis(0), axis(1), axis(2));
+        let id = |ix: usize, iy: usize, iz: usize| r.offset + (iz * r.n[1] + iy) * r.n[0] + ix;
+        let mut out = [(0, 0.0); 8];
+        for (k, o) in out.iter_mut().enumerate() {
+            let (bx, by, bz) = (k & 1 == 1, k & 2 == 2, k & 4 == 4);
+            let w = if bx { x.2 } else { 1.0 - x.2 }
+                * if by { y.2 } else { 1.0 - y.2 }
+                * if bz { z.2 } else { 1.0 - z.2 };
+            *o = (
+                id(
+                    if bx { x.1 } else { x.0 },
+                    if by { y.1 } else { y.0 },
+                    if bz { z.1 } else { z.0 },
+                ),
+                w,
+            );
+        }
+        Some(out)
     }
 }
 
@@ -494,22 +484,37 @@ fn lambert(rng: &mut impl Rng, n: P3) -> P3 {
     }
 }
 
-/// Traces `p.rays` rays from `source` and returns the energy histograms of all `receivers`.
+/// Traces `p.rays` rays from `source` and returns the late-energy histograms of the cells of
+/// all `receivers`.
 pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> Histograms {
     let bins = (p.max_time / p.bin_s).ceil() as usize;
+    let cells = Cells::new(g, p.radius);
+    let nc = cells.len();
+    // Each receiver's estimate interpolates the cells around it; only those cells keep a
+    // histogram row (receivers stand at ear height, so most cells are never read).
+    const NONE: u32 = u32::MAX;
+    let stencils: Vec<Option<[(usize, f64); 8]>> =
+        receivers.iter().map(|&r| cells.stencil(r)).collect();
+    let mut row = vec![NONE; nc];
+    let mut rows = 0u32;
+    for st in stencils.iter().flatten() {
+        for &(c, w) in st {
+            if w > 0.0 && row[c] == NONE {
+                row[c] = rows;
+                rows += 1;
+            }
+        }
+    }
     let mut data = vec![0f32; receivers.len() * bins * NUM_BANDS];
-    if p.rays == 0 || receivers.is_empty() {
+    if p.rays == 0 || rows == 0 {
         return Histograms {
             bins,
             bin_s: p.bin_s,
             data,
         };
     }
-    let grid = ReceiverGrid::new(receivers, p.radius.max(0.25));
+    let rows = rows as usize;
     let accel = Accel::new(g);
-    let r = p.radius;
-    let r2 = r * r;
-    let vis = ReceiverVis::new(g, receivers, r);
     let max_len = p.max_time * SPEED_OF_SOUND;
     let e0 = 1.0 / f64::from(p.rays);
     // Air absorption (energy) at each bin's centre time, per band.
@@ -564,45 +569,36 @@ pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> His
                         || ray.order >= p.record_from
                         || (ray.transmitted && ray.order >= 1)
                     {
-                        let q = [o[0] + seg * d[0], o[1] + seg * d[1], o[2] + seg * d[2]];
-                        let travelled = ray.travelled;
-                        let energy = &ray.energy;
-                        grid.for_each_near(xy(o), xy(q), r, |i| {
-                            let c = receivers[i as usize];
-                            let w = [c[0] - o[0], c[1] - o[1], c[2] - o[2]];
-                            let tc = w[0] * d[0] + w[1] * d[1] + w[2] * d[2];
-                            let dd = w[0] * w[0] + w[1] * w[1] + w[2] * w[2] - tc * tc;
-                            if dd >= r2 {
-                                return;
-                            }
-                            let half = (r2 - dd).sqrt();
-                            let (a, b) = ((tc - half).max(0.0), (tc + half).min(seg));
-                            if b <= a {
-                                return;
-                            }
-                            let at = travelled + 0.5 * (a + b);
-                            let bin = (at / SPEED_OF_SOUND / p.bin_s) as usize;
+                        // Track-length estimate of the energy density per cell: the segment
+                        // is split into `k` equal pieces, each deposited at a point drawn
+                        // uniformly within it (an unbiased estimate of the integral of the
+                        // segment's path length over cells and time bins).
+                        let k = (seg / SAMPLE_STEP).ceil().max(1.0);
+                        let piece = seg / k;
+                        let u: f64 = rng.random();
+                        let mut room = usize::MAX;
+                        for j in 0..k as usize {
+                            let s = (j as f64 + u) * piece;
+                            let at = [o[0] + s * d[0], o[1] + s * d[1], o[2] + s * d[2]];
+                            let Some(rm) = cells.room_of(xy(at), room) else {
+                                continue;
+                            };
+                            room = rm;
+                            let bin = ((ray.travelled + s) / SPEED_OF_SOUND / p.bin_s) as usize;
                             if bin >= bins {
-                                return;
+                                break;
                             }
-                            let near = &vis.near[i as usize];
-                            if !near.is_empty() {
-                                let tm = 0.5 * (a + b);
-                                let m = [o[0] + tm * d[0], o[1] + tm * d[1], o[2] + tm * d[2]];
-                                if near
-                                    .iter()
-                                    .any(|&w| crosses_panel(&g.panels[w as usize], m, c))
-                                {
-                                    return;
-                                }
+                            let c = cells.cell_in(rm, at);
+                            if row[c] == NONE {
+                                continue;
                             }
-                            let base = ((i as usize) * bins + bin) * NUM_BANDS;
-                            let l = (b - a) * vis.k_est[i as usize];
+                            let base = (row[c] as usize * bins + bin) * NUM_BANDS;
+                            let l = piece * cells.k_est[c];
                             let a = &air[bin];
-                            for k in 0..NUM_BANDS {
-                                data[base + k] += (energy[k] * l * a[k]) as f32;
+                            for b in 0..NUM_BANDS {
+                                data[base + b] += (ray.energy[b] * l * a[b]) as f32;
                             }
-                        });
+                        }
                     }
                     if seg < t || mat == usize::MAX {
                         break;
@@ -621,12 +617,17 @@ pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> His
                             let energy: [f64; NUM_BANDS] = std::array::from_fn(|k| {
                                 ray.energy[k] * tau[mat][k] / p.transmit_split
                             });
-                            let top = energy.iter().fold(0.0f64, |m, &e| m.max(e));
+                            // Dropped, like the ray that sent it, 60 dB below where the
+                            // receiving room starts: the energy this wall would pass at the
+                            // ray's start (a floor relative to its own, already decayed,
+                            // energy kept late transmissions alive 60 dB below anything heard
+                            // in that room and tripled the cost of a trace).
+                            let tau_top = tau[mat].iter().fold(0.0f64, |m, &t| m.max(t));
                             pending.push(Ray {
                                 o: [hit[0] - 1e-7 * n[0], hit[1] - 1e-7 * n[1], hit[2]],
                                 d,
                                 energy,
-                                floor: top * 1e-6,
+                                floor: ray.floor * tau_top / p.transmit_split,
                                 travelled: ray.travelled,
                                 order: ray.order,
                                 scattered: ray.scattered,
@@ -669,14 +670,29 @@ pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> His
     let parts: Vec<Vec<f32>> = (0..CHUNKS)
         .into_par_iter()
         .map(|c| {
-            let mut d = vec![0f32; data.len()];
+            let mut d = vec![0f32; rows * bins * NUM_BANDS];
             trace_chunk(c, &mut d);
             d
         })
         .collect();
+    let mut cdata = vec![0f32; rows * bins * NUM_BANDS];
     for part in &parts {
-        for (a, b) in data.iter_mut().zip(part) {
+        for (a, b) in cdata.iter_mut().zip(part) {
             *a += b;
+        }
+    }
+    // The stencil reaches up to 1.5 cells from the receiver, so energy can show up to
+    // `Cells::support` / c before it would at a point (the RIR drops what comes before the
+    // first arrival: `render_rir_with_tail`).
+    let n = bins * NUM_BANDS;
+    for (out, st) in data.chunks_exact_mut(n).zip(&stencils) {
+        for &(c, w) in st.iter().flatten() {
+            if w > 0.0 {
+                let src = &cdata[row[c] as usize * n..][..n];
+                for (o, &v) in out.iter_mut().zip(src) {
+                    *o += (w * f64::from(v)) as f32;
+                }
+            }
         }
     }
     Histograms {
@@ -775,9 +791,15 @@ mod tests {
             .collect();
         assert!((e[0] * 9.0 - 1.0).abs() < 0.15, "{e:?}");
         assert!((e[1] * 36.0 - 1.0).abs() < 0.3, "{e:?}");
-        // Arrival bin = distance / c.
+        // The direct sound reaches the cells around the receiver from (distance - support) / c
+        // on, and no earlier (a point receiver: distance / c).
         let first = h.receiver(0).iter().position(|&v| v > 0.0).unwrap() / NUM_BANDS;
-        assert_eq!(first, (3.0 / SPEED_OF_SOUND / 0.004) as usize);
+        let support = Cells::new(&g, p.radius).support();
+        let bin = |d: f64| (d / SPEED_OF_SOUND / 0.004) as usize;
+        assert!(
+            first >= bin(3.0 - support) && first <= bin(3.0),
+            "first bin {first}, support {support} m"
+        );
         // The hybrid rule: from order 1 on, the fully absorbing room records nothing.
         p.record_from = 1;
         assert!(trace(&g, src, &rec, &p).data.iter().all(|&v| v == 0.0));
