@@ -73,24 +73,58 @@ def _numpy_spectrogram(w):
     return np.stack(out).astype(np.float32)
 
 
-def _bench_steps(args, results) -> None:
-    fftconvolve = _optional("scipy.signal", "the numpy/scipy reference").fftconvolve
-
+def _steps_setup(n: int, n_src: int, seed: int = 0):
+    """A generated apartment, a clip set and `n` random poses with `n_src` sources each."""
     sc = scene.generate("apartment", seed=0)
     n_nodes = sc.graph()["positions"].shape[0]
     clips = acoustics.test_clips()
     clips = np.concatenate([clips, clips[::-1] * 0.7, clips * -0.5])
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
+    batch = dict(
+        scene=np.zeros(n, np.uint32),
+        receiver=rng.integers(0, n_nodes, n).astype(np.uint32),
+        heading=rng.integers(0, 4, n).astype(np.uint8),
+        source_nodes=rng.integers(0, n_nodes, (n, n_src)).astype(np.uint32),
+        clip_ids=rng.integers(0, len(clips), (n, n_src)).astype(np.uint32),
+        target=np.zeros(n, np.uint32),
+    )
+    return sc, clips, batch
+
+
+def _numpy_reference(renderer, batch, clips, m: int) -> tuple[np.ndarray, float]:
+    """The first `m` poses of `batch` with numpy/scipy (fftconvolve of each clip with the
+    engine's own RIRs, then the spectrogram): (spectrograms, poses per second, 1 thread)."""
+    fftconvolve = _optional("scipy.signal", "the numpy/scipy reference").fftconvolve
+    n_src = batch["source_nodes"].shape[1]
+    key = lambda i, k: (  # noqa: E731
+        int(batch["source_nodes"][i, k]),
+        int(batch["receiver"][i]),
+        int(batch["heading"][i]),
+    )
+    rirs = {key(i, k): renderer.rir(0, *key(i, k)) for i in range(m) for k in range(n_src)}
+    ref = np.zeros((m, 2, 65, 26), np.float32)
+    t0 = time.perf_counter()
+    for i in range(m):
+        acc = np.zeros((2, FS))
+        for k in range(n_src):
+            h = rirs[key(i, k)]
+            c = clips[batch["clip_ids"][i, k]]
+            for e in range(2):
+                acc[e] += fftconvolve(c, h[e])[:FS]
+        ref[i] = _numpy_spectrogram(acc / n_src)
+    return ref, m / (time.perf_counter() - t0)
+
+
+def numpy_reference_steps_per_s(n_src: int, m: int) -> float:
+    """Poses per second of the numpy/scipy reference of one step's audio (`savn bench env`)."""
+    sc, clips, batch = _steps_setup(m, n_src)
+    return _numpy_reference(acoustics.AudioRenderer([sc], clips, num_threads=1), batch, clips, m)[1]
+
+
+def _bench_steps(args, results) -> None:
     n = args.poses
     for n_src in (2, 3):
-        batch = dict(
-            scene=np.zeros(n, np.uint32),
-            receiver=rng.integers(0, n_nodes, n).astype(np.uint32),
-            heading=rng.integers(0, 4, n).astype(np.uint8),
-            source_nodes=rng.integers(0, n_nodes, (n, n_src)).astype(np.uint32),
-            clip_ids=rng.integers(0, len(clips), (n, n_src)).astype(np.uint32),
-            target=np.zeros(n, np.uint32),
-        )
+        sc, clips, batch = _steps_setup(n, n_src)
         renderer = acoustics.AudioRenderer([sc], clips, num_threads=1)
         t0 = time.perf_counter()
         first = renderer.render(**batch)
@@ -118,38 +152,10 @@ def _bench_steps(args, results) -> None:
                     "cache": r.cache_stats(),
                 }
             )
-        # numpy / scipy reference of the same work with the same RIRs.
-        rirs = {}
-        for i in range(n):
-            for k in range(n_src):
-                key = (
-                    int(batch["source_nodes"][i, k]),
-                    int(batch["receiver"][i]),
-                    int(batch["heading"][i]),
-                )
-                if key not in rirs:
-                    rirs[key] = renderer.rir(0, *key)
         m = min(args.ref_steps, n)
-        ref = np.zeros((m, 2, 65, 26), np.float32)
-        t0 = time.perf_counter()
-        for i in range(m):
-            acc = np.zeros((2, FS))
-            for k in range(n_src):
-                h = rirs[
-                    (
-                        int(batch["source_nodes"][i, k]),
-                        int(batch["receiver"][i]),
-                        int(batch["heading"][i]),
-                    )
-                ]
-                c = clips[batch["clip_ids"][i, k]]
-                for e in range(2):
-                    acc[e] += fftconvolve(c, h[e])[:FS]
-            ref[i] = _numpy_spectrogram(acc / n_src)
-        dt = time.perf_counter() - t0
+        ref, ref_sps = _numpy_reference(renderer, batch, clips, m)
         got = first.reshape(n, 2, 65, 26)[:m]
         err = float(np.abs(got - ref).max())
-        ref_sps = m / dt
         results["rows"].append(
             {
                 "name": f"numpy/scipy reference, {n_src} sources, 1 thread",

@@ -13,39 +13,57 @@ import numpy as np
 from savn.config import Config, load_config
 
 
+def measure(
+    cfg: Config,
+    num_envs: int,
+    steps: int,
+    threads: int,
+    sensors: list[str],
+    actions: np.ndarray,
+    warmup: np.ndarray,
+    desc: str,
+) -> dict:
+    """Steps a fresh batch of `num_envs` envs through `warmup` then, timed, `actions`
+    ([steps, num_envs] action ids); returns steps/s and the env's RSS and cache use."""
+    from tqdm import tqdm
+
+    from savn.bench.soak import rss_bytes
+    from savn.envs import SavnVectorEnv
+
+    c = load_config(cfg, [f"env.num_threads={threads}", f"env.sensors=[{','.join(sensors)}]"])
+    env = SavnVectorEnv(c, num_envs)
+    env.reset(seed=0)
+    for a in warmup:
+        env.step(a)
+    t0 = time.perf_counter()
+    for a in tqdm(actions[:steps], desc=desc, leave=False):
+        env.step(a)
+    dt = time.perf_counter() - t0
+    row = {
+        "threads": threads,
+        "envs": num_envs,
+        "sensors": sensors,
+        "batch_steps": steps,
+        "env_steps_per_s": num_envs * steps / dt,
+        "batch_steps_per_s": steps / dt,
+        "rss_bytes": rss_bytes(),
+        "cache": env._sim.cache_stats() or {},
+    }
+    env.close()
+    return row
+
+
 def run(
     cfg: Config, num_envs: int, steps: int, threads: list[int], sensors: list[str], out
 ) -> list[dict]:
     """Steps a batch of `num_envs` envs `steps` times per thread count (after 50 warm-up
     steps) rendering `sensors`; prints a table, writes JSON to `out`, returns the rows."""
-    from tqdm import tqdm
-
-    from savn.envs import SavnVectorEnv
-
     rng = np.random.default_rng(0)
-    rows = []
-    for t in threads:
-        c = load_config(cfg, [f"env.num_threads={t}", f"env.sensors=[{','.join(sensors)}]"])
-        env = SavnVectorEnv(c, num_envs)
-        env.reset(seed=0)
-        acts = rng.integers(0, 4, size=(steps, num_envs))
-        for a in acts[:50]:
-            env.step(a)
-        t0 = time.perf_counter()
-        for a in tqdm(acts, desc=f"bench nav, {t} thread(s)", leave=False):
-            env.step(a)
-        dt = time.perf_counter() - t0
-        rows.append(
-            {
-                "threads": t,
-                "envs": num_envs,
-                "sensors": sensors,
-                "batch_steps": steps,
-                "env_steps_per_s": num_envs * steps / dt,
-                "batch_steps_per_s": steps / dt,
-            }
-        )
-        env.close()
+    acts = rng.integers(0, 4, size=(steps + 50, num_envs))
+    rows = [
+        measure(cfg, num_envs, steps, t, sensors, acts[50:], acts[:50], f"bench nav, {t} thread(s)")
+        for t in threads
+    ]
     base = rows[0]["env_steps_per_s"]
     print(f"{'threads':>7} {'envs':>5} {'env steps/s':>12} {'batch steps/s':>14} {'vs first':>9}")
     for r in rows:

@@ -73,6 +73,27 @@ def register(groups) -> None:
     p.add_argument("--out", "-o", default="runs/bench/nav.json", help="JSON results")
     p.set_defaults(func=cmd_bench_nav)
 
+    p = groups["bench"].add_parser(
+        "env",
+        help="env steps/s with the full observation: random policy, ~150-step episodes, warm",
+        description="Step a batch of envs with rgb, depth and audio in the three regimes of a "
+        "training run (uniformly random actions incl. Stop; Stop about every 150 steps; warm "
+        "cache, no resets) and time the numpy/scipy reference of one step's audio beside them.",
+    )
+    add_config_args(p)
+    p.add_argument("--envs", type=positive_int, default=16, help="envs in the batch")
+    p.add_argument("--steps", type=positive_int, default=300, help="batch steps per regime")
+    p.add_argument("--threads", type=positive_int, default=2, help="env threads")
+    p.add_argument("--sources", type=positive_int, default=3, help="sources per episode")
+    p.add_argument(
+        "--sensors", default="rgb,depth,audio", help="comma-separated sensors (default: all)"
+    )
+    p.add_argument(
+        "--ref-steps", type=positive_int, default=100, help="poses of the numpy reference"
+    )
+    p.add_argument("--out", "-o", default="runs/bench/env.json", help="JSON results")
+    p.set_defaults(func=cmd_bench_env)
+
 
 def _default_out(cfg, split, num, sources) -> Path:
     if cfg.episodes.out:
@@ -179,6 +200,16 @@ def cmd_viz_scene(args) -> int:
     bank = sound_inputs(cfg, args.split)[0]
     save_scene_png(scene, out, episode, bank.classes)
     print(f"wrote {out}")
+    return 0
+
+
+def cmd_bench_env(args) -> int:
+    from savn.bench import env
+    from savn.config import load_config
+
+    cfg = load_config(config_from_args(args), [f"env.episode.num_sources={args.sources}"])
+    sensors = [x.strip() for x in args.sensors.split(",") if x.strip()]
+    env.run(cfg, args.envs, args.steps, args.threads, sensors, args.ref_steps, args.out)
     return 0
 
 
