@@ -62,7 +62,6 @@ def test_bench_nav_writes_json(tmp_path):
     assert all(r["env_steps_per_s"] > 0 for r in res)
 
 
-
 def test_bench_env_reports_the_three_regimes_and_the_numpy_reference(tmp_path):
     out = tmp_path / "env.json"
     argv = ["bench", "env", "--envs", "2", "--steps", "6", "--sensors", "audio"]
@@ -74,6 +73,7 @@ def test_bench_env_reports_the_three_regimes_and_the_numpy_reference(tmp_path):
     for r in doc["results"]:
         assert r["env_steps_per_s"] > 0 and r["sensors"] == ["audio"]
         assert r["ratio_to_numpy_audio"] == r["env_steps_per_s"] / doc["numpy_audio_steps_per_s"]
+
 
 def test_errors_exit_1_with_message(tmp_path):
     r = run_savn(
