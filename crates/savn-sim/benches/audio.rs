@@ -219,15 +219,7 @@ fn bench_issue9_cost(c: &mut Criterion) {
     let mut grp = c.benchmark_group("issue9_cost");
     grp.sample_size(10);
     for split in [0.0, TRANSMIT_SPLIT] {
-        let p = TraceParams {
-            rays: cfg.rays,
-            radius: cfg.receiver_radius,
-            bin_s: cfg.hist_bin,
-            max_time: cfg.rir_seconds,
-            record_from: cfg.ism_order + 1,
-            seed: cfg.seed,
-            transmit_split: split,
-        };
+        let p = TraceParams::from_config(&cfg, split);
         grp.bench_function(format!("trace_apartment_split_{split}"), |b| {
             b.iter(|| trace(&g, source, &receivers, &p))
         });

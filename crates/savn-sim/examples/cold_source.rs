@@ -2,7 +2,8 @@
 //! and the arrivals at one receiver, for sources on several nodes of a generated apartment.
 //!
 //! `RAYON_NUM_THREADS=1 cargo run --release -p savn-sim --example cold_source [SEED] [SOURCES]`
-//! (one core, as issue #10's target states; also a small input for `valgrind --tool=callgrind`).
+//! (one core, as issue #10's target states; also a small input for `valgrind --tool=callgrind`;
+//! `SPLIT=0` traces without the rays sent through walls).
 use std::time::Instant;
 
 use savn_sim::acoustics::engine::{SceneAcoustics, SourceTrace};
@@ -34,18 +35,11 @@ fn main() {
     let t = Instant::now();
     let sa = SceneAcoustics::new(&scene, receivers);
     let scene_ms = t.elapsed().as_secs_f64() * 1e3;
-    let params = TraceParams {
-        rays: cfg.rays,
-        radius: cfg.receiver_radius,
-        bin_s: cfg.hist_bin,
-        max_time: cfg.rir_seconds,
-        record_from: cfg.ism_order + 1,
-        seed: cfg.seed,
-        transmit_split: std::env::var("SPLIT")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(TRANSMIT_SPLIT),
-    };
+    let split = std::env::var("SPLIT")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(TRANSMIT_SPLIT);
+    let params = TraceParams::from_config(&cfg, split);
     let (mut ism, mut edges, mut rays, mut arr, mut whole) = (0.0, 0.0, 0.0, 0.0, 0.0);
     let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
     for k in 0..sources {

@@ -65,15 +65,7 @@ impl SourceTrace {
             &sa.geom,
             source,
             &sa.receivers,
-            &TraceParams {
-                rays: cfg.rays,
-                radius: cfg.receiver_radius,
-                bin_s: cfg.hist_bin,
-                max_time: cfg.rir_seconds,
-                record_from: cfg.ism_order + 1,
-                seed: cfg.seed,
-                transmit_split: TRANSMIT_SPLIT,
-            },
+            &TraceParams::from_config(cfg, TRANSMIT_SPLIT),
         );
         SourceTrace { tree, edges, hist }
     }

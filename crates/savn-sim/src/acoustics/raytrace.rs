@@ -80,6 +80,22 @@ pub struct TraceParams {
     pub transmit_split: f64,
 }
 
+impl TraceParams {
+    /// The tracer settings of an audio config (energy recorded past its image-source order),
+    /// with `transmit_split` ([`TRANSMIT_SPLIT`] in the engine).
+    pub fn from_config(cfg: &super::AudioConfig, transmit_split: f64) -> TraceParams {
+        TraceParams {
+            rays: cfg.rays,
+            radius: cfg.receiver_radius,
+            bin_s: cfg.hist_bin,
+            max_time: cfg.rir_seconds,
+            record_from: cfg.ism_order + 1,
+            seed: cfg.seed,
+            transmit_split,
+        }
+    }
+}
+
 /// Energy histograms: `data[(receiver * bins + bin) * NUM_BANDS + band]`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Histograms {
