@@ -10,15 +10,9 @@ run goes through (issue 10), with the numpy/scipy reference of the per-step audi
 
 from __future__ import annotations
 
-import json
-import os
-import platform
-import time
-from pathlib import Path
-
 import numpy as np
 
-from savn.bench.nav import measure
+from savn.bench.nav import measure, write_results
 from savn.config import Config
 
 REGIMES = ("random", "stop-150", "warm")
@@ -57,15 +51,6 @@ def run(cfg: Config, num_envs: int, steps: int, threads: int, sensors, ref_steps
             f"{r['rss_bytes'] / 2**20:>8.0f}"
         )
     print(f"numpy/scipy reference of one env step's audio ({n_src} sources, 1 thread): {ref:.0f}/s")
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    meta = {
-        "machine": platform.machine(),
-        "cpus": os.cpu_count(),
-        "load_average": os.getloadavg(),
-        "date": time.strftime("%Y-%m-%d"),
-    }
-    doc = {"bench": "env", "meta": meta, "numpy_audio_steps_per_s": ref, "results": rows}
-    out.write_text(json.dumps(doc, indent=2))
-    print(f"wrote {out}")
+    doc = {"bench": "env", "numpy_audio_steps_per_s": ref, "results": rows}
+    write_results(out, doc)
     return doc

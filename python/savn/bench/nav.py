@@ -71,14 +71,20 @@ def run(
             f"{r['threads']:>7} {r['envs']:>5} {r['env_steps_per_s']:>12.0f} "
             f"{r['batch_steps_per_s']:>14.0f} {r['env_steps_per_s'] / base:>8.2f}x"
         )
+    write_results(out, {"bench": "nav", "results": rows})
+    return rows
+
+
+def write_results(out, doc: dict) -> None:
+    """Writes a benchmark's JSON with the machine, load and date under `meta`."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    meta = {
+    doc["meta"] = {
         "machine": platform.machine(),
         "cpus": os.cpu_count(),
+        "load_average": os.getloadavg(),
         "python": platform.python_version(),
         "date": time.strftime("%Y-%m-%d"),
     }
-    out.write_text(json.dumps({"bench": "nav", "meta": meta, "results": rows}, indent=2))
+    out.write_text(json.dumps(doc, indent=2))
     print(f"wrote {out}")
-    return rows
