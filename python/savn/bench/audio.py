@@ -200,7 +200,7 @@ def _bench_rir(args, results) -> None:
     one_row = {"name": "savn binaural RIR, same, 1 thread", "seconds": one}
     results["rows"].append(one_row)
     row = {
-        "name": "savn binaural RIR, shoebox 6x5x3, a=0.2, ISM(3) + 2000 rays, 1.0 s, 2 threads",
+        "name": "savn binaural RIR, shoebox 6x5x3, a=0.2, ISM(3) + 500 rays, 1.0 s, 2 threads",
         "seconds": min(times),
         "rt60_t20": acoustics.rt60(omni),
         "rt60_t30": acoustics.rt60(omni, decay_db=30),
