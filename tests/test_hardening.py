@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import gzip
 import json
+import os
 import threading
+import time
 
 import gymnasium as gym
 import numpy as np
@@ -320,23 +322,48 @@ print("finished", flush=True)
 """
 
 
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a live process, from /proc (Linux)."""
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def test_ctrl_c_interrupts_a_long_core_call():
+    """SIGINT during a long core call ends it at the next interrupt check. Measured in the
+    child's CPU seconds after the signal, not wall time: on a loaded 2-core machine a child at
+    normal priority beside niced-up training gets a few percent of a core (a wall-clock bound
+    failed there once while the same child spent well under a CPU second after the signal)."""
     import signal
     import subprocess
     import sys
-    import time
 
     p = subprocess.Popen(
         [sys.executable, "-c", LONG_CALL], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     assert p.stdout.readline().strip() == "go"
-    time.sleep(1.0)
-    t0 = time.monotonic()
+    while _cpu_seconds(p.pid) < 1.0:  # well inside the core call (it needs > 40 CPU s)
+        time.sleep(0.05)
+    cpu_at_signal = _cpu_seconds(p.pid)
     p.send_signal(signal.SIGINT)
-    out, err = p.communicate(timeout=120)
+    deadline = time.monotonic() + 600
+    while True:
+        pid, status, usage = os.wait4(p.pid, os.WNOHANG)
+        if pid:
+            break
+        if time.monotonic() > deadline:
+            cpu = _cpu_seconds(p.pid) - cpu_at_signal
+            p.kill()
+            pytest.fail(f"no exit 600 s after SIGINT ({cpu:.1f} CPU s spent since)")
+        time.sleep(0.05)
+    p.returncode = os.waitstatus_to_exitcode(status)
+    out, err = p.stdout.read(), p.stderr.read()
     assert "finished" not in out, "the call ended before the signal; make it longer"
     assert "KeyboardInterrupt" in err, err[-2000:]
-    assert time.monotonic() - t0 < 60  # seconds under load; well under one on an idle core
+    assert p.returncode != 0  # -SIGINT: Python re-raises the signal after the traceback
+    after = usage.ru_utime + usage.ru_stime - cpu_at_signal
+    # Rows of the nav graph check for an interrupt every ~20 ms of CPU; interpreter shutdown
+    # adds a few hundred ms.
+    assert after < 5.0, f"{after:.1f} CPU s between SIGINT and exit"
 
 
 @pytest.mark.parametrize("num", [-5, 0, 2.5, 3_000_000])
