@@ -26,6 +26,19 @@ def config_from_args(args: argparse.Namespace, extra: list[str] | None = None):
     return load_config(args.config, [*(extra or []), *args.overrides])
 
 
+def add_bench_parser(
+    groups, name: str, help: str, description: str, *, steps: int, steps_help: str, out: str
+) -> argparse.ArgumentParser:
+    """`savn bench NAME` for an env benchmark, with the flags they all share: the config
+    flags, `--envs`, `--steps` and `--out` (JSON results)."""
+    p = groups["bench"].add_parser(name, help=help, description=description)
+    add_config_args(p)
+    p.add_argument("--envs", type=positive_int, default=16, help="envs in the batch")
+    p.add_argument("--steps", type=positive_int, default=steps, help=steps_help)
+    p.add_argument("--out", "-o", default=out, help="JSON results")
+    return p
+
+
 def add_scene_args(p: argparse.ArgumentParser, seed: int = 0) -> None:
     """`--kind` and `--seed` of a generated scene (for commands that work on one scene)."""
     p.add_argument(

@@ -7,7 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
-from savn.commands import add_config_args, config_from_args, nonneg_int, positive_int
+from savn.commands import (
+    add_bench_parser,
+    add_config_args,
+    config_from_args,
+    nonneg_int,
+    positive_int,
+)
 
 
 def register(groups) -> None:
@@ -55,14 +61,15 @@ def register(groups) -> None:
     p.add_argument("--out", "-o", default=None, help="PNG path")
     p.set_defaults(func=cmd_viz_scene)
 
-    p = groups["bench"].add_parser(
+    p = add_bench_parser(
+        groups,
         "nav",
         help="batch env steps/s (pose sensor only), 1 and 2 threads",
         description="Step a batch of envs with random actions and report steps/s per thread count.",
+        steps=2000,
+        steps_help="batch steps per measurement",
+        out="runs/bench/nav.json",
     )
-    add_config_args(p)
-    p.add_argument("--envs", type=positive_int, default=16, help="envs in the batch")
-    p.add_argument("--steps", type=positive_int, default=2000, help="batch steps per measurement")
     p.add_argument("--threads", default="1,2", help="comma-separated thread counts")
     p.add_argument(
         "--sensors",
@@ -70,19 +77,19 @@ def register(groups) -> None:
         help="comma-separated sensors to render each step (e.g. rgb,depth,audio: the full "
         "observation; default pose, the navigation cost alone)",
     )
-    p.add_argument("--out", "-o", default="runs/bench/nav.json", help="JSON results")
     p.set_defaults(func=cmd_bench_nav)
 
-    p = groups["bench"].add_parser(
+    p = add_bench_parser(
+        groups,
         "env",
         help="env steps/s with the full observation: random policy, ~150-step episodes, warm",
         description="Step a batch of envs with rgb, depth and audio in the three regimes of a "
         "training run (uniformly random actions incl. Stop; Stop about every 150 steps; warm "
         "cache, no resets) and time the numpy/scipy reference of one step's audio beside them.",
+        steps=300,
+        steps_help="batch steps per regime",
+        out="runs/bench/env.json",
     )
-    add_config_args(p)
-    p.add_argument("--envs", type=positive_int, default=16, help="envs in the batch")
-    p.add_argument("--steps", type=positive_int, default=300, help="batch steps per regime")
     p.add_argument("--threads", type=positive_int, default=2, help="env threads")
     p.add_argument("--sources", type=positive_int, default=3, help="sources per episode")
     p.add_argument(
@@ -91,7 +98,6 @@ def register(groups) -> None:
     p.add_argument(
         "--ref-steps", type=positive_int, default=100, help="poses of the numpy reference"
     )
-    p.add_argument("--out", "-o", default="runs/bench/env.json", help="JSON results")
     p.set_defaults(func=cmd_bench_env)
 
 

@@ -2,25 +2,30 @@
 
 from __future__ import annotations
 
-from savn.commands import add_config_args, config_from_args, nonneg_int, positive_int
+from savn.commands import (
+    add_bench_parser,
+    config_from_args,
+    nonneg_int,
+    positive_int,
+)
 
 
 def register(groups) -> None:
-    p = groups["bench"].add_parser(
+    p = add_bench_parser(
+        groups,
         "soak",
         help="RSS and RIR-cache size over a long random-policy run (memory must stay flat)",
         description="Step a batch env with uniformly random actions for --steps env steps "
         "(batch steps x --envs) and print resident memory and the RIR cache's size against its "
         "budget every --every env steps; exits 1 with --check if RSS drifts more than 5 %% "
         "after the first report or the cache exceeds its budget.",
+        steps=1_000_000,
+        steps_help="env steps in all",
+        out="runs/bench/soak.json",
     )
-    add_config_args(p)
-    p.add_argument("--steps", type=positive_int, default=1_000_000, help="env steps in all")
     p.add_argument("--every", type=positive_int, default=100_000, help="env steps per report")
-    p.add_argument("--envs", type=positive_int, default=16, help="envs in the batch")
     p.add_argument("--seed", type=nonneg_int, default=0, help="env and action seed")
     p.add_argument("--check", action="store_true", help="exit 1 unless flat and within budget")
-    p.add_argument("--out", "-o", default="runs/bench/soak.json", help="JSON results")
     p.set_defaults(func=cmd_soak)
 
 
