@@ -57,6 +57,25 @@ def test_each_agent_trains_two_updates_with_finite_losses(tmp_path, agent, extra
         assert all("loss/disentangle" in r for r in recs)
 
 
+def test_extractor_estimate_is_stored_once_per_step(tmp_path, extractor_ckpt):
+    """The frozen U-Net runs at rollout time only: storage keeps its estimate, which equals the
+    U-Net applied to the stored mixture, and the PPO epochs read it instead of recomputing."""
+    t = trainer(tmp_path, model={"agent": "extractor", "extractor_checkpoint": str(extractor_ckpt)})
+    t.collect()
+    obs = t.storage.obs
+    mix = obs["audio"].flatten(0, 1)
+    want = t.agent.extractor.estimate(mix, obs["target_class"].flatten()).detach()
+    assert torch.allclose(obs["audio_est"].flatten(0, 1), want, atol=1e-6)
+    assert obs["audio_est"].abs().sum() > 0
+
+    def unreachable(*args):
+        raise AssertionError("the PPO update ran the frozen U-Net")
+
+    t.agent.extractor.mask = unreachable
+    stats = t.ppo.update(t.storage, 0, torch.Generator().manual_seed(0))
+    assert all(np.isfinite(v) for v in stats.values())
+
+
 def _actions(agent, obs, info, steps=1):
     from savn.evaluate import AgentRunner
 

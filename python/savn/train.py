@@ -226,6 +226,9 @@ class Trainer:
                 specs[k] = ((len(self.env.classes),), torch.float32)
             elif k == "target_class":
                 specs[k] = ((), torch.long)
+            elif k in self.agent.derived:
+                src = self.env.single_observation_space[self.agent.derived[k]]
+                specs[k] = (tuple(src.shape), torch.float32)
             else:
                 sp = self.env.single_observation_space[k]
                 specs[k] = (tuple(sp.shape), getattr(torch, np.dtype(sp.dtype).name))
@@ -421,7 +424,7 @@ class Trainer:
     # ---------- one update ----------
     def collect(self) -> dict:
         agent, st, n = self.agent, self.storage, self.num_envs
-        keys = agent.train_keys()
+        keys = [k for k in agent.train_keys() if k not in agent.derived]
         env_s = learn_s = 0.0
         st.h0.copy_(self.hidden)
         finished, stops, steps_valid = [], 0, 0
@@ -432,6 +435,8 @@ class Trainer:
                 self.info["goal"] = self._goal_targets()
             valid = ~self.prev_done
             x, first, valid_t, on_t = self._step_inputs(keys, valid)
+            with torch.inference_mode():
+                x = {**x, **agent.precompute(x)}
             st.insert_obs(t, x, first, valid_t, on_t)
             with torch.inference_mode():
                 out = self.forward(x, self.hidden, first.view(1, n))

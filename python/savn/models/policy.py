@@ -95,6 +95,10 @@ class RecurrentPolicy(nn.Module):
     privileged = False
     audio_key = "audio"
     audio_channels = 2
+    # Entries a frozen part of the agent derives from the observation: name -> the observation
+    # entry whose shape it has. `precompute` fills them once per rollout step and storage keeps
+    # them, so the PPO epochs do not run the frozen part again on every minibatch.
+    derived: dict[str, str] = {}
 
     def __init__(self, model_cfg, obs_shapes: dict[str, tuple], num_classes: int):
         super().__init__()
@@ -164,6 +168,10 @@ class RecurrentPolicy(nn.Module):
     def head_input(self, h: torch.Tensor, obs: dict[str, torch.Tensor], extras: dict):
         return h
 
+    def precompute(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The `derived` entries for one step's observations (none by default)."""
+        return {}
+
     def aux_losses(self, out: PolicyOutput, obs: dict, valid: torch.Tensor) -> dict:
         """Extra loss terms (name -> scalar), averaged over `valid` samples."""
         return {}
@@ -174,8 +182,10 @@ class RecurrentPolicy(nn.Module):
         return [*self.visual_keys, self.audio_key, "target_class", "classes_present"]
 
     def train_keys(self) -> list[str]:
-        """Entries kept in rollout storage: `obs_keys` plus the privileged training targets."""
-        return [*self.obs_keys(), *(["goal"] if self.goal_head is not None else [])]
+        """Entries kept in rollout storage: `obs_keys`, the `derived` entries and the
+        privileged training targets."""
+        goal = ["goal"] if self.goal_head is not None else []
+        return [*self.obs_keys(), *self.derived, *goal]
 
     def goal_loss(self, out: PolicyOutput, goal: torch.Tensor) -> torch.Tensor:
         """Per-sample MSE of the auxiliary goal head against `goal` [B, 3] (`goal_vector`)."""
@@ -324,6 +334,7 @@ class ExtractorAgent(RecurrentPolicy):
     audio encoder (2 channels)."""
 
     name = "extractor"
+    derived = {"audio_est": "audio"}
 
     def __init__(self, model_cfg, obs_shapes, num_classes, extractor: nn.Module):
         super().__init__(model_cfg, obs_shapes, num_classes)
@@ -338,12 +349,17 @@ class ExtractorAgent(RecurrentPolicy):
         return self
 
     def audio_input(self, obs):
-        with torch.no_grad():
-            return self.extractor.estimate(obs[self.audio_key], obs["target_class"])
+        if "audio_est" in obs:  # computed at rollout time (`precompute`)
+            return obs["audio_est"]
+        return self.estimate(obs)
+
+    def precompute(self, obs):
+        return {"audio_est": self.estimate(obs)}
 
     def estimate(self, obs) -> torch.Tensor:
-        """The extracted target spectrogram the policy hears (for pictures and videos)."""
-        return self.audio_input(obs)
+        """The extracted target spectrogram the policy hears (also for pictures and videos)."""
+        with torch.no_grad():
+            return self.extractor.estimate(obs[self.audio_key], obs["target_class"]).float()
 
 
 def stop_loss(out: PolicyOutput, on_target: torch.Tensor) -> torch.Tensor:
