@@ -7,7 +7,7 @@ use savn_sim::acoustics::binaural::{BandKernels, TailNoise};
 use savn_sim::acoustics::engine::{render_rir, rir_points, SceneAcoustics, SourceTrace};
 use savn_sim::acoustics::paths::Geometry;
 use savn_sim::acoustics::raytrace::{trace, TraceParams, TRANSMIT_SPLIT};
-use savn_sim::acoustics::{AudioConfig, AudioOutput, Engine, Listener, Mixture};
+use savn_sim::acoustics::{ear_receivers, AudioConfig, AudioOutput, Engine, Listener, Mixture};
 use savn_sim::dsp::{Plans, SPEC_LEN, WAVE_LEN};
 use savn_sim::episode::Source;
 use savn_sim::nav::{NavConfig, NavGraph};
@@ -73,12 +73,7 @@ fn bench_uncached_pose(c: &mut Criterion) {
     let entry = Arc::new(SceneEntry { scene, graph });
     let cfg = AudioConfig::default();
     let n = entry.graph.num_nodes() as u32;
-    let receivers: Vec<[f64; 3]> = entry
-        .graph
-        .positions()
-        .iter()
-        .map(|p| [p[0], p[1], cfg.ear_height])
-        .collect();
+    let receivers = ear_receivers(&entry.graph, cfg.ear_height);
     let sp = entry.graph.position(3);
     let source = [sp[0], sp[1], 1.5];
     let sa = SceneAcoustics::new(&entry.scene, receivers.clone());
@@ -208,12 +203,7 @@ fn bench_issue9_cost(c: &mut Criterion) {
     let scene = generate(LayoutKind::Apartment, 0, "bench").unwrap();
     let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
     let cfg = AudioConfig::default();
-    let receivers: Vec<[f64; 3]> = (0..graph.num_nodes() as u32)
-        .map(|k| {
-            let p = graph.position(k);
-            [p[0], p[1], cfg.ear_height]
-        })
-        .collect();
+    let receivers = ear_receivers(&graph, cfg.ear_height);
     let g = Geometry::new(&scene);
     let source = Source::on_node(&graph, 3, 1.5, 0, 0).position;
     let mut grp = c.benchmark_group("issue9_cost");

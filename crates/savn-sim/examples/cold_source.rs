@@ -10,7 +10,7 @@ use savn_sim::acoustics::engine::{SceneAcoustics, SourceTrace};
 use savn_sim::acoustics::ism::ImageTree;
 use savn_sim::acoustics::paths::EdgePaths;
 use savn_sim::acoustics::raytrace::{trace, TraceParams, TRANSMIT_SPLIT};
-use savn_sim::acoustics::{AudioConfig, SPEED_OF_SOUND};
+use savn_sim::acoustics::{ear_receivers, AudioConfig, SPEED_OF_SOUND};
 use savn_sim::episode::Source;
 use savn_sim::nav::{NavConfig, NavGraph};
 use savn_sim::scene::generate::{generate, LayoutKind};
@@ -26,12 +26,7 @@ fn main() {
     let graph = NavGraph::build(&scene, &NavConfig::default()).expect("graph");
     let cfg = AudioConfig::default();
     let n = graph.num_nodes() as u32;
-    let receivers: Vec<[f64; 3]> = (0..n)
-        .map(|k| {
-            let p = graph.position(k);
-            [p[0], p[1], cfg.ear_height]
-        })
-        .collect();
+    let receivers = ear_receivers(&graph, cfg.ear_height);
     let t = Instant::now();
     let sa = SceneAcoustics::new(&scene, receivers);
     let scene_ms = t.elapsed().as_secs_f64() * 1e3;

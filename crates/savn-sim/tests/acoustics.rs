@@ -3,7 +3,9 @@
 use std::sync::Arc;
 
 use savn_sim::acoustics::engine::rir_points;
-use savn_sim::acoustics::{AudioConfig, AudioOutput, Engine, Listener, SPEED_OF_SOUND};
+use savn_sim::acoustics::{
+    ear_receivers, AudioConfig, AudioOutput, Engine, Listener, SPEED_OF_SOUND,
+};
 use savn_sim::dsp::WAVE_LEN;
 use savn_sim::episode::Source;
 use savn_sim::nav::{NavConfig, NavGraph};
@@ -884,12 +886,7 @@ fn generated_rooms_reverberate_like_furnished_rooms() {
             let scene = generate(kind, seed, "t30").unwrap();
             let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
             let n = graph.num_nodes() as u32;
-            let pos: Vec<[f64; 3]> = (0..n)
-                .map(|k| {
-                    let p = graph.position(k);
-                    [p[0], p[1], cfg.ear_height]
-                })
-                .collect();
+            let pos = ear_receivers(&graph, cfg.ear_height);
             let room_of = |p: [f64; 3]| scene.room_at([p[0], p[1]]).map(|r| &scene.rooms[r]);
             let sa = SceneAcoustics::new(&scene, pos.clone());
             let mut done = Vec::new();
@@ -990,12 +987,7 @@ fn default_rir_length_keeps_the_decay_down_to_minus_30_db() {
             let scene = generate(kind, seed, "rir-length").unwrap();
             let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
             let n = graph.num_nodes() as u32;
-            let pos: Vec<[f64; 3]> = (0..n)
-                .map(|k| {
-                    let p = graph.position(k);
-                    [p[0], p[1], long.ear_height]
-                })
-                .collect();
+            let pos = ear_receivers(&graph, long.ear_height);
             let sa = SceneAcoustics::new(&scene, pos.clone());
             for s in (0..n).step_by((n as usize / 4).max(1)) {
                 let src = Source::on_node(&graph, s, 1.5, 0, 0).position;

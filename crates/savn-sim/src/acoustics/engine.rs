@@ -24,7 +24,7 @@ use super::binaural::{
 use super::cache::{CacheStats, LruCache};
 use super::ism::{wall_visibility, ImageTree};
 use super::paths::{direct_arrivals, Arrival, EdgePaths, Geometry, P3};
-use super::raytrace::{trace, Histograms, TraceParams, TRANSMIT_SPLIT};
+use super::raytrace::{trace_in, Cells, Histograms, TraceParams, TRANSMIT_SPLIT};
 use super::{AudioConfig, SPEED_OF_SOUND};
 
 /// Acoustic view of one scene.
@@ -34,6 +34,9 @@ pub struct SceneAcoustics {
     pub vis: Vec<bool>,
     /// Receiver points: nav nodes at ear height (index = node id).
     pub receivers: Vec<P3>,
+    /// The ray tracer's room cells, built by the first trace (they depend on the scene and
+    /// the receiver radius only).
+    cells: OnceLock<Cells>,
 }
 
 impl SceneAcoustics {
@@ -44,8 +47,34 @@ impl SceneAcoustics {
             geom,
             vis,
             receivers,
+            cells: OnceLock::new(),
         }
     }
+
+    /// The ray-traced late-energy histograms of `source` at every receiver.
+    pub fn trace(&self, source: P3, p: &TraceParams) -> Histograms {
+        let cells = self.cells.get_or_init(|| Cells::new(&self.geom, p.radius));
+        if cells.radius() == p.radius {
+            trace_in(&self.geom, cells, source, &self.receivers, p)
+        } else {
+            trace_in(
+                &self.geom,
+                &Cells::new(&self.geom, p.radius),
+                source,
+                &self.receivers,
+                p,
+            )
+        }
+    }
+}
+
+/// Receiver points for a scene's navigation graph: every node at ear height (index = node id).
+pub fn ear_receivers(graph: &crate::nav::NavGraph, ear_height: f64) -> Vec<P3> {
+    graph
+        .positions()
+        .iter()
+        .map(|p| [p[0], p[1], ear_height])
+        .collect()
 }
 
 /// Everything that depends only on (scene, source position).
@@ -61,12 +90,7 @@ impl SourceTrace {
         let max_dist = SPEED_OF_SOUND * cfg.rir_seconds;
         let tree = ImageTree::new(&sa.geom, &sa.vis, source, cfg.ism_order, max_dist);
         let edges = EdgePaths::new(&sa.geom, source, cfg.ear_height);
-        let hist = trace(
-            &sa.geom,
-            source,
-            &sa.receivers,
-            &TraceParams::from_config(cfg, TRANSMIT_SPLIT),
-        );
+        let hist = sa.trace(source, &TraceParams::from_config(cfg, TRANSMIT_SPLIT));
         SourceTrace { tree, edges, hist }
     }
 
@@ -212,7 +236,7 @@ pub fn rir_points(
 /// source at `source`, from one trace: the audio-field map.
 pub fn energy_field(entry: &SceneEntry, cfg: &AudioConfig, source: P3) -> Result<Vec<f64>> {
     cfg.check()?;
-    let receivers = node_receivers(entry, cfg);
+    let receivers = ear_receivers(&entry.graph, cfg.ear_height);
     let sa = SceneAcoustics::new(&entry.scene, receivers);
     if !sa.geom.contains(source) {
         return Err(SimError::argument(
@@ -241,15 +265,6 @@ pub fn energy_field(entry: &SceneEntry, cfg: &AudioConfig, source: P3) -> Result
             disc + tail
         })
         .collect())
-}
-
-fn node_receivers(entry: &SceneEntry, cfg: &AudioConfig) -> Vec<P3> {
-    entry
-        .graph
-        .positions()
-        .iter()
-        .map(|p| [p[0], p[1], cfg.ear_height])
-        .collect()
 }
 
 #[derive(Clone, Debug, PartialEq, Eq, Hash)]
@@ -439,8 +454,12 @@ impl Engine {
 
     fn scene(&self, idx: usize) -> Result<(&SceneEntry, &SceneAcoustics)> {
         let entry = self.entry(idx)?;
-        let sa = self.scenes[idx]
-            .get_or_init(|| SceneAcoustics::new(&entry.scene, node_receivers(entry, &self.cfg)));
+        let sa = self.scenes[idx].get_or_init(|| {
+            SceneAcoustics::new(
+                &entry.scene,
+                ear_receivers(&entry.graph, self.cfg.ear_height),
+            )
+        });
         Ok((entry, sa))
     }
 

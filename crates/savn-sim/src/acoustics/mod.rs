@@ -35,7 +35,7 @@ use crate::error::{Result, SimError};
 
 pub use binaural::{Head, HrtfTable};
 
-pub use engine::{AudioOutput, Engine, Listener, Mixture, PoseRequest, RirRequest};
+pub use engine::{ear_receivers, AudioOutput, Engine, Listener, Mixture, PoseRequest, RirRequest};
 
 /// Speed of sound in m/s.
 pub const SPEED_OF_SOUND: f64 = 343.0;

@@ -116,12 +116,16 @@ impl Histograms {
 
 /// The cells of the late-energy estimate: each room's box split evenly into cells with edges of
 /// at most `2 * radius` (`TraceParams::radius`), so a cell never reaches through a wall.
+#[derive(Debug)]
 pub struct Cells {
+    /// The `TraceParams::radius` they were built for.
+    radius: f64,
     rooms: Vec<RoomCells>,
     /// Per cell: the estimator constant 4 pi / (free volume in m^3).
     k_est: Vec<f64>,
 }
 
+#[derive(Debug)]
 struct RoomCells {
     min: P2,
     max: P2,
@@ -180,7 +184,16 @@ impl Cells {
                 }
             }
         }
-        Cells { rooms, k_est }
+        Cells {
+            radius,
+            rooms,
+            k_est,
+        }
+    }
+
+    /// The receiver radius these cells were built for.
+    pub fn radius(&self) -> f64 {
+        self.radius
     }
 
     pub fn len(&self) -> usize {
@@ -501,10 +514,21 @@ fn lambert(rng: &mut impl Rng, n: P3) -> P3 {
 }
 
 /// Traces `p.rays` rays from `source` and returns the late-energy histograms of the cells of
-/// all `receivers`.
+/// all `receivers` (building the scene's cells first: `SceneAcoustics` keeps them instead).
 pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> Histograms {
+    trace_in(g, &Cells::new(g, p.radius), source, receivers, p)
+}
+
+/// [`trace`] with the scene's cells given (built by `Cells::new(g, p.radius)`).
+pub fn trace_in(
+    g: &Geometry,
+    cells: &Cells,
+    source: P3,
+    receivers: &[P3],
+    p: &TraceParams,
+) -> Histograms {
+    debug_assert_eq!(cells.radius, p.radius, "cells built for another radius");
     let bins = (p.max_time / p.bin_s).ceil() as usize;
-    let cells = Cells::new(g, p.radius);
     let nc = cells.len();
     // Each receiver's estimate interpolates the cells around it; only those cells keep a
     // histogram row (receivers stand at ear height, so most cells are never read).
