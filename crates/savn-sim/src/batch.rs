@@ -126,6 +126,19 @@ pub struct Batch {
     num_classes: usize,
 }
 
+/// The checks that need no scene: the config's own and the env count. `Batch::from_config`
+/// runs them before it builds any scene, `Batch::new` for callers that bring their own.
+fn check_batch_args(cfg: &EnvConfig, num_envs: usize) -> Result<()> {
+    cfg.check()?;
+    if num_envs == 0 || num_envs > MAX_NUM_ENVS {
+        return Err(SimError::argument(
+            "num_envs",
+            format!("expected 1..={MAX_NUM_ENVS} envs, got {num_envs}"),
+        ));
+    }
+    Ok(())
+}
+
 impl Batch {
     /// Builds `num_envs` envs over `scenes` (already validated) with the sensors of `cfg`.
     pub fn new(
@@ -135,13 +148,7 @@ impl Batch {
         source: EpisodeSource,
         num_envs: usize,
     ) -> Result<Batch> {
-        cfg.check()?;
-        if num_envs == 0 || num_envs > MAX_NUM_ENVS {
-            return Err(SimError::argument(
-                "num_envs",
-                format!("expected 1..={MAX_NUM_ENVS} envs, got {num_envs}"),
-            ));
-        }
+        check_batch_args(&cfg, num_envs)?;
         if scenes.is_empty() {
             return Err(SimError::config("scenes", "expected at least one scene"));
         }
@@ -833,13 +840,7 @@ impl Batch {
         sounds: Option<(&str, &str)>,
         num_envs: usize,
     ) -> Result<Batch> {
-        cfg.check()?;
-        if num_envs == 0 || num_envs > MAX_NUM_ENVS {
-            return Err(SimError::argument(
-                "num_envs",
-                format!("expected 1..={MAX_NUM_ENVS} envs, got {num_envs}"),
-            ));
-        }
+        check_batch_args(&cfg, num_envs)?;
         let pool = bank.pool(keep)?;
         let scenes = build_scenes(&cfg, &cfg.split)?;
         let source = episode_source(&cfg, &scenes, episodes, pool, sounds)?;

@@ -334,14 +334,19 @@ impl Dataset {
     /// Reads a gzip (or plain) JSON dataset; truncated or malformed files give a
     /// `SimError::Dataset` naming the file.
     pub fn load(path: &Path) -> Result<Dataset> {
-        let bad = |reason: String| SimError::Dataset {
-            path: path.to_path_buf(),
-            reason,
-        };
         let mut bytes = Vec::new();
         std::fs::File::open(path)
             .and_then(|f| f.take(MAX_DATASET_BYTES + 1).read_to_end(&mut bytes))
             .map_err(|e| SimError::io(path, e))?;
+        Dataset::from_bytes(bytes, path)
+    }
+
+    /// [`Dataset::load`] on the file's bytes; `path` names the file in errors.
+    pub fn from_bytes(bytes: Vec<u8>, path: &Path) -> Result<Dataset> {
+        let bad = |reason: String| SimError::Dataset {
+            path: path.to_path_buf(),
+            reason,
+        };
         let text = if bytes.starts_with(&[0x1f, 0x8b]) {
             let mut s = Vec::new();
             flate2::read::GzDecoder::new(&bytes[..])
