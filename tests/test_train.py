@@ -440,3 +440,71 @@ def test_goal_head_trains_on_privileged_targets_and_eval_does_not_read_them(tmp_
     assert (g[:, 2] >= 0).all()
     without = trainer(tmp_path, name="plain")
     assert without.agent.goal_head is None and "goal" not in without.agent.train_keys()
+
+
+def _segment_gru(gru, x, h0, first):
+    """Reference: one `nn.GRU` call per stretch of steps without an episode start."""
+    t_len, n = first.shape
+    cuts = [0, *(torch.nonzero(first[1:].any(dim=1)).flatten() + 1).tolist(), t_len]
+    h, outs = h0.unsqueeze(0), []
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        h = h * (~first[a]).to(h.dtype).view(1, n, 1)
+        out, h = gru(x[a:b], h)
+        outs.append(out)
+    return torch.cat(outs), h.squeeze(0)
+
+
+@pytest.mark.parametrize("episode_len", [1, 3, 7, 40])
+def test_masked_gru_matches_nn_gru_cut_at_episode_starts(episode_len):
+    """Same outputs, last state and gradients (inputs, initial state, every parameter) as
+    nn.GRU restarted per segment, in float64 (tolerance: rounding of 40-step recurrences)."""
+    from savn.models.gru import masked_gru
+
+    torch.manual_seed(episode_len)
+    t_len, n, f, hid = 40, 3, 6, 5
+    gru = torch.nn.GRU(f, hid).double()
+    first = torch.zeros(t_len, n, dtype=torch.bool)
+    for i in range(n):  # each env its own phase; env 0 also starts at t = 0
+        first[i % episode_len :: episode_len, i] = True
+    x = torch.randn(t_len, n, f, dtype=torch.float64, requires_grad=True)
+    h0 = torch.randn(n, hid, dtype=torch.float64, requires_grad=True)
+    w_out = torch.randn(t_len, n, hid, dtype=torch.float64)
+    w_last = torch.randn(n, hid, dtype=torch.float64)
+    results = []
+    for fn in (_segment_gru, masked_gru):
+        out, h = fn(gru, x, h0, first)
+        gru.zero_grad()
+        x.grad = h0.grad = None
+        ((out * w_out).sum() + (h * w_last).sum()).backward()
+        grads = [x.grad.clone(), h0.grad.clone(), *(p.grad.clone() for p in gru.parameters())]
+        results.append((out.detach(), h.detach(), grads))
+    (o_ref, h_ref, g_ref), (o, h, g) = results
+    torch.testing.assert_close(o, o_ref, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(h, h_ref, rtol=1e-10, atol=1e-12)
+    for a, b in zip(g, g_ref, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-11)
+    if episode_len == 1:  # every step a start: no gradient reaches h0
+        assert float(g[1].abs().max()) == 0.0
+    with torch.inference_mode():  # the rollout path: no graph, same numbers
+        o2, _ = masked_gru(gru, x.detach(), h0.detach(), first)
+    torch.testing.assert_close(o2, o_ref)
+
+
+def test_bench_train_reports_the_time_split_and_cache_misses(tmp_path):
+    """`savn bench train` on the tiny setting: the warm-up updates run before the measured
+    ones, and the JSON splits the time and counts the measured updates' cache misses."""
+    from savn.cli import main
+
+    cfg = tmp_path / "tiny.json"
+    cfg.write_text(json.dumps(TINY))
+    out = tmp_path / "train.json"
+    argv = ["bench", "train", "--config", str(cfg), "--envs", "2", "--device", "cpu"]
+    assert main([*argv, "--warmup", "2", "--updates", "2", "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["updates"] == 2 and res["warmup_updates"] == 2
+    frames = 2 * 2 * TINY["ppo"]["rollout_steps"]
+    assert res["frames_per_s"] == pytest.approx(frames / res["total_s"])
+    parts = res["env_s"] + res["act_s"] + res["update_s"]
+    assert 0 < parts <= res["total_s"] * 1.001
+    assert res["learner_frames_per_s"] >= res["frames_per_s"]
+    assert res["cache_misses"] >= 0 and res["cache_hits"] + res["cache_misses"] > 0

@@ -113,7 +113,9 @@ def pretrain_extractor(cfg: Config, out_dir, device, progress: bool = True) -> d
 
     from savn.envs import sound_inputs
     from savn.models.unet import UNetExtractor, save_extractor
+    from savn.train import keep_freed_memory
 
+    keep_freed_memory()  # every batch's activations reuse the last one's pages
     e = cfg.extractor
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

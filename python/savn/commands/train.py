@@ -127,7 +127,14 @@ def register(groups) -> None:
     )
     add_config_args(p)
     p.add_argument("--agent", choices=AGENTS, default="avnav-label")
-    p.add_argument("--updates", type=int, default=3, help="measured updates (after 1 warm-up)")
+    p.add_argument("--updates", type=positive_int, default=3, help="measured updates")
+    p.add_argument(
+        "--warmup",
+        type=positive_int,
+        default=1,
+        help="updates run before the measured ones (first traces, allocations; more of them "
+        "warm the RIR cache: the cache misses of the measured updates are reported)",
+    )
     p.add_argument("--envs", type=positive_int, default=16, help="envs per process")
     p.add_argument("--device", default="auto")
     p.add_argument(
@@ -390,8 +397,11 @@ def _bench_one(args) -> int:
     )
     with tempfile.TemporaryDirectory() as d:
         t = Trainer(cfg, Path(d) / "run", progress=False)
-        t.train_update()  # warm-up: first traces, allocations
+        for _ in range(args.warmup):  # first traces, allocations
+            t.train_update()
+        before = t.env._sim.cache_stats() or {}
         recs = [t.train_update() for _ in range(args.updates)]
+        after = t.env._sim.cache_stats() or {}
     if not t.dist.is_main:
         return 0
     tot = sum(r["time/total_s"] for r in recs)  # the ranks' mean wall time per update
@@ -412,6 +422,13 @@ def _bench_one(args) -> int:
         "update_s": sum(r["time/update_s"] for r in recs),
         "allreduce_s": sum(r.get("time/allreduce_s", 0.0) for r in recs),
         "total_s": tot,
+        "warmup_updates": args.warmup,
+        # RIR-cache misses (source traces and per-pose RIR spectra computed) while measured
+        "cache_misses": int(after.get("misses", 0)) - int(before.get("misses", 0)),
+        "cache_hits": int(after.get("hits", 0)) - int(before.get("hits", 0)),
+        # frames/s if the env took no time: what the learner alone allows
+        "learner_frames_per_s": frames
+        / max(sum(r["time/act_s"] + r["time/update_s"] for r in recs), 1e-9),
         "machine": f"{platform.machine()} {os.cpu_count()} cpus",
         "load_avg": os.getloadavg(),
     }
@@ -422,6 +439,8 @@ def _bench_one(args) -> int:
         f"{args.agent}, {res['procs']} x {t.num_envs} envs, {res['device']}: "
         f"{res['frames_per_s']:.0f} frames/s end to end; env {res['env_s']:.1f} s, act "
         f"{res['act_s']:.1f} s, PPO update {res['update_s']:.1f} s (all-reduce "
-        f"{res['allreduce_s']:.2f} s) of {tot:.1f} s (load avg {res['load_avg'][0]:.2f})"
+        f"{res['allreduce_s']:.2f} s) of {tot:.1f} s (load avg {res['load_avg'][0]:.2f}); "
+        f"learner alone {res['learner_frames_per_s']:.0f} frames/s; cache misses "
+        f"{res['cache_misses']} / hits {res['cache_hits']} while measured"
     )
     return 0

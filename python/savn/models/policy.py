@@ -22,6 +22,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from savn.models.encoders import AudioCNN, VisualCNN
+from savn.models.gru import masked_gru
 
 NUM_ACTIONS = 4
 
@@ -209,22 +210,9 @@ class RecurrentPolicy(nn.Module):
         return torch.cat(parts, dim=1), extras
 
     def _gru(self, x: torch.Tensor, h0: torch.Tensor, first: torch.Tensor):
-        """GRU over [T, N, F] with the state zeroed where `first` [T, N] is set; one GRU call
-        per stretch of steps without an episode start."""
-        t_len, n = first.shape
-        cuts = [0]
-        if t_len > 1:
-            cuts += (torch.nonzero(first[1:].any(dim=1)).flatten() + 1).tolist()
-        cuts.append(t_len)
-        h = h0.unsqueeze(0)
-        outs = []
-        for a, b in zip(cuts[:-1], cuts[1:], strict=False):
-            if b <= a:
-                continue
-            h = h * (~first[a]).to(h.dtype).view(1, n, 1)
-            out, h = self.gru(x[a:b], h)
-            outs.append(out)
-        return torch.cat(outs, dim=0), h.squeeze(0)
+        """GRU over [T, N, F] with the state zeroed where `first` [T, N] is set
+        (`savn.models.gru`: one input projection for all steps, no call per episode)."""
+        return masked_gru(self.gru, x, h0, first)
 
     def forward(self, obs: dict[str, torch.Tensor], h0: torch.Tensor, first: torch.Tensor):
         """`obs` flattened over [T * N], `h0` [N, H], `first` bool [T, N] -> PolicyOutput."""
