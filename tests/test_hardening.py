@@ -328,7 +328,19 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def test_ctrl_c_interrupts_a_long_core_call():
+# A million rays for 4 s of RIR in a furnished-free 20 x 15 m hall: minutes of ray tracing.
+LONG_RIR = r"""
+import savn
+from savn import acoustics
+hall = savn.scene.shoebox(20, 15, 3)
+print("go", flush=True)
+acoustics.rir(hall, (3, 3, 1.5), (15, 10, 1.5), rays=1_000_000, seconds=4.0)
+print("finished", flush=True)
+"""
+
+
+@pytest.mark.parametrize("code", [LONG_CALL, LONG_RIR], ids=["nav-graph", "acoustics-rir"])
+def test_ctrl_c_interrupts_a_long_core_call(code):
     """SIGINT during a long core call ends it at the next interrupt check. Measured in the
     child's CPU seconds after the signal, not wall time: on a loaded 2-core machine a child at
     normal priority beside niced-up training gets a few percent of a core (a wall-clock bound
@@ -338,7 +350,7 @@ def test_ctrl_c_interrupts_a_long_core_call():
     import sys
 
     p = subprocess.Popen(
-        [sys.executable, "-c", LONG_CALL], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     assert p.stdout.readline().strip() == "go"
     while _cpu_seconds(p.pid) < 1.0:  # well inside the core call (it needs > 40 CPU s)
@@ -361,9 +373,53 @@ def test_ctrl_c_interrupts_a_long_core_call():
     assert "KeyboardInterrupt" in err, err[-2000:]
     assert p.returncode != 0  # -SIGINT: Python re-raises the signal after the traceback
     after = usage.ru_utime + usage.ru_stime - cpu_at_signal
-    # Rows of the nav graph check for an interrupt every ~20 ms of CPU; interpreter shutdown
-    # adds a few hundred ms.
+    # Rows of the nav graph check for an interrupt every ~20 ms of CPU, rays of a trace every
+    # few ms; interpreter shutdown adds a few hundred ms.
     assert after < 5.0, f"{after:.1f} CPU s between SIGINT and exit"
+
+
+def test_ctrl_c_during_a_trace_caches_nothing_partial():
+    """An AudioRenderer interrupted while tracing a new source: KeyboardInterrupt, and the
+    partial trace is not cached (it would be served to every later step)."""
+    import signal
+
+    from savn import acoustics
+
+    room = savn.scene.generate("apartment", seed=3)
+    clips = np.random.default_rng(1).standard_normal((2, 16000)).astype(np.float32) * 0.1
+    args = dict(
+        scene=np.zeros(1, np.uint32),
+        receiver=np.array([5], np.uint32),
+        heading=np.zeros(1, np.uint8),
+        source_nodes=np.array([[40, 90]], np.uint32),
+        clip_ids=np.array([[0, 1]], np.uint32),
+        target=np.zeros(1, np.uint32),
+    )
+    slow = acoustics.AudioRenderer([room], clips, json.dumps({"rays": 1_000_000}), num_threads=1)
+
+    def interrupted_render() -> dict:
+        timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT))
+        timer.start()
+        t0 = time.monotonic()
+        try:
+            with pytest.raises(KeyboardInterrupt):
+                slow.render(**args)  # ~ 6 min of tracing at one core
+        finally:
+            timer.cancel()
+        assert time.monotonic() - t0 < 60
+        return slow.cache_stats()
+
+    first = interrupted_render()
+    # Had the partial trace been cached, this render would find it and finish at once (the
+    # rest is milliseconds) instead of tracing again until the next interrupt.
+    second = interrupted_render()
+    assert second["entries"] == first["entries"] <= 1  # at most the clip's spectrum
+    assert second["used_bytes"] == first["used_bytes"]
+    assert second["misses"] > first["misses"]
+    # The interpreter and the core go on working after the interrupt.
+    few = json.dumps({"rays": 200})
+    again = acoustics.AudioRenderer([room], clips, few, num_threads=1).render(**args)
+    assert np.all(np.isfinite(again)) and again.max() > 0
 
 
 @pytest.mark.parametrize("num", [-5, 0, 2.5, 3_000_000])

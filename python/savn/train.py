@@ -466,8 +466,7 @@ class Trainer:
             x, first, valid_t, on_t = self._step_inputs(keys, valid)
             with torch.inference_mode():
                 x = {**x, **agent.precompute(x)}
-            st.insert_obs(t, x, first, valid_t, on_t)
-            with torch.inference_mode():
+                st.insert_obs(t, x, first, valid_t, on_t)
                 out = self.forward(x, self.hidden, first.view(1, n))
                 logp_all = torch.log_softmax(out.logits.float(), dim=-1)
                 action = torch.multinomial(logp_all.exp().cpu(), 1, generator=self.sample_gen)

@@ -211,7 +211,7 @@ fn bench_issue9_cost(c: &mut Criterion) {
     for split in [0.0, TRANSMIT_SPLIT] {
         let p = TraceParams::from_config(&cfg, split);
         grp.bench_function(format!("trace_apartment_split_{split}"), |b| {
-            b.iter(|| trace(&g, source, &receivers, &p))
+            b.iter(|| trace(&g, source, &receivers, &p).expect("not interrupted"))
         });
     }
     let entry = Arc::new(SceneEntry { scene, graph });

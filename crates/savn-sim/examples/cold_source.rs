@@ -53,7 +53,7 @@ fn main() {
         let e = EdgePaths::new(&sa.geom, src, cfg.ear_height);
         edges += ms(t);
         let t = Instant::now();
-        let h = trace(&sa.geom, src, &sa.receivers, &params);
+        let h = trace(&sa.geom, src, &sa.receivers, &params).expect("not interrupted");
         rays += ms(t);
         std::hint::black_box((&tree, &e, &h));
         let t = Instant::now();

@@ -51,8 +51,9 @@ impl SceneAcoustics {
         }
     }
 
-    /// The ray-traced late-energy histograms of `source` at every receiver.
-    pub fn trace(&self, source: P3, p: &TraceParams) -> Histograms {
+    /// The ray-traced late-energy histograms of `source` at every receiver;
+    /// `Err(Interrupted)` on Ctrl-C (nothing partial is returned).
+    pub fn trace(&self, source: P3, p: &TraceParams) -> Result<Histograms> {
         let cells = self.cells.get_or_init(|| Cells::new(&self.geom, p.radius));
         if cells.radius() == p.radius {
             trace_in(&self.geom, cells, source, &self.receivers, p)
@@ -86,12 +87,20 @@ pub struct SourceTrace {
 }
 
 impl SourceTrace {
-    pub fn new(sa: &SceneAcoustics, cfg: &AudioConfig, source: P3) -> SourceTrace {
+    /// Image sources, edge paths and the ray-traced tail of `source`; `Err(Interrupted)` when
+    /// Ctrl-C arrives during the trace (every path reachable from Python uses this).
+    pub fn try_new(sa: &SceneAcoustics, cfg: &AudioConfig, source: P3) -> Result<SourceTrace> {
         let max_dist = SPEED_OF_SOUND * cfg.rir_seconds;
-        let tree = ImageTree::new(&sa.geom, &sa.vis, source, cfg.ism_order, max_dist);
+        let tree = ImageTree::try_new(&sa.geom, &sa.vis, source, cfg.ism_order, max_dist)?;
         let edges = EdgePaths::new(&sa.geom, source, cfg.ear_height);
-        let hist = sa.trace(source, &TraceParams::from_config(cfg, TRANSMIT_SPLIT));
-        SourceTrace { tree, edges, hist }
+        let hist = sa.trace(source, &TraceParams::from_config(cfg, TRANSMIT_SPLIT))?;
+        Ok(SourceTrace { tree, edges, hist })
+    }
+
+    /// [`SourceTrace::try_new`] for Rust callers that never request an interrupt (tests,
+    /// benches, examples): the interrupt flag is only set by the Python bindings.
+    pub fn new(sa: &SceneAcoustics, cfg: &AudioConfig, source: P3) -> SourceTrace {
+        Self::try_new(sa, cfg, source).expect("interrupt requested outside the Python bindings")
     }
 
     fn bytes(&self) -> u64 {
@@ -218,7 +227,7 @@ pub fn rir_points(
         }
     }
     let (kernels, noise) = tables(cfg)?;
-    let tr = SourceTrace::new(&sa, cfg, source);
+    let tr = SourceTrace::try_new(&sa, cfg, source)?;
     let arr = tr.arrivals(&sa, receiver);
     Ok(render_rir(
         cfg,
@@ -244,7 +253,7 @@ pub fn energy_field(entry: &SceneEntry, cfg: &AudioConfig, source: P3) -> Result
             format!("expected a point inside a room, got {source:?}"),
         ));
     }
-    let tr = SourceTrace::new(&sa, cfg, source);
+    let tr = SourceTrace::try_new(&sa, cfg, source)?;
     Ok(sa
         .receivers
         .iter()
@@ -479,7 +488,7 @@ impl Engine {
             src: bits(src),
         };
         let v = self.cache.get_or_try_insert::<SimError>(&key, || {
-            let t = SourceTrace::new(sa, &self.cfg, src);
+            let t = SourceTrace::try_new(sa, &self.cfg, src)?;
             let b = t.bytes();
             Ok((Value::Trace(t), b))
         })?;
@@ -713,6 +722,7 @@ impl Engine {
                         node: p.receiver_node,
                         heading: p.heading,
                     };
+                    crate::util::check_interrupt()?; // Ctrl-C: stop between poses
                     self.render(&l, output, s, o)
                 },
             )

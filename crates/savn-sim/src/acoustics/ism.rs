@@ -82,6 +82,18 @@ fn reflect_wall(p: P3, a: P2, b: P2) -> P3 {
 impl ImageTree {
     /// Image sources of `source` up to `order`, within `max_dist` metres of it.
     pub fn new(g: &Geometry, vis: &[bool], source: P3, order: u32, max_dist: f64) -> ImageTree {
+        Self::try_new(g, vis, source, order, max_dist)
+            .expect("interrupt requested outside the Python bindings")
+    }
+
+    /// [`ImageTree::new`], `Err(Interrupted)` on Ctrl-C (checked once per parent image).
+    pub fn try_new(
+        g: &Geometry,
+        vis: &[bool],
+        source: P3,
+        order: u32,
+        max_dist: f64,
+    ) -> crate::Result<ImageTree> {
         let n = g.num_walls;
         let seen_by_source: Vec<bool> = (0..n)
             .map(|i| wall_samples(g, i).iter().any(|&q| !g.blocked(source, q)))
@@ -99,6 +111,7 @@ impl ImageTree {
                 std::mem::take(&mut level)
             };
             for &par in &parents {
+                crate::util::check_interrupt()?;
                 let (ppos, prefl) = if par == u32::MAX {
                     (source, None)
                 } else {
@@ -137,7 +150,7 @@ impl ImageTree {
                 }
             }
         }
-        ImageTree { source, images }
+        Ok(ImageTree { source, images })
     }
 
     /// Validated specular arrivals at `receiver`, appended to `out`.

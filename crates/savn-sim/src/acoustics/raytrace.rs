@@ -33,6 +33,7 @@ use rayon::prelude::*;
 use crate::scene::geom;
 use crate::scene::NUM_BANDS;
 use crate::util::rng_from;
+use crate::Result;
 
 use super::paths::{transmission_db, xy, Geometry, P3};
 use super::{AIR_DB_PER_M, SPEED_OF_SOUND};
@@ -515,7 +516,9 @@ fn lambert(rng: &mut impl Rng, n: P3) -> P3 {
 
 /// Traces `p.rays` rays from `source` and returns the late-energy histograms of the cells of
 /// all `receivers` (building the scene's cells first: `SceneAcoustics` keeps them instead).
-pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> Histograms {
+/// `Err(Interrupted)` when an interrupt is requested (Ctrl-C: `util::check_interrupt`, polled
+/// once per ray), so a partial trace never reaches a cache.
+pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> Result<Histograms> {
     trace_in(g, &Cells::new(g, p.radius), source, receivers, p)
 }
 
@@ -526,7 +529,7 @@ pub fn trace_in(
     source: P3,
     receivers: &[P3],
     p: &TraceParams,
-) -> Histograms {
+) -> Result<Histograms> {
     debug_assert_eq!(cells.radius, p.radius, "cells built for another radius");
     let bins = (p.max_time / p.bin_s).ceil() as usize;
     let nc = cells.len();
@@ -547,11 +550,11 @@ pub fn trace_in(
     }
     let mut data = vec![0f32; receivers.len() * bins * NUM_BANDS];
     if p.rays == 0 || rows == 0 {
-        return Histograms {
+        return Ok(Histograms {
             bins,
             bin_s: p.bin_s,
             data,
-        };
+        });
     }
     let rows = rows as usize;
     let accel = Accel::new(g);
@@ -580,9 +583,10 @@ pub fn trace_in(
             std::array::from_fn(|b| 10f64.powf(-r[b] / 10.0))
         })
         .collect();
-    let trace_chunk = |chunk: u32, data: &mut [f32]| {
+    let trace_chunk = |chunk: u32, data: &mut [f32]| -> Result<()> {
         let mut pending: Vec<Ray> = Vec::new();
         for ray in (chunk..p.rays).step_by(CHUNKS as usize) {
+            crate::util::check_interrupt()?;
             let mut rng = rng_from(&[p.seed, 0xACu64, key[0], key[1], key[2], u64::from(ray)]);
             pending.push(Ray {
                 o: source,
@@ -705,16 +709,17 @@ pub fn trace_in(
                 }
             }
         }
+        Ok(())
     };
     // Fixed chunks (independent of the thread count), summed in chunk order: deterministic.
     let parts: Vec<Vec<f32>> = (0..CHUNKS)
         .into_par_iter()
         .map(|c| {
             let mut d = vec![0f32; rows * bins * NUM_BANDS];
-            trace_chunk(c, &mut d);
-            d
+            trace_chunk(c, &mut d)?;
+            Ok(d)
         })
-        .collect();
+        .collect::<Result<_>>()?;
     let mut cdata = vec![0f32; rows * bins * NUM_BANDS];
     for part in &parts {
         for (a, b) in cdata.iter_mut().zip(part) {
@@ -735,11 +740,11 @@ pub fn trace_in(
             }
         }
     }
-    Histograms {
+    Ok(Histograms {
         bins,
         bin_s: p.bin_s,
         data,
-    }
+    })
 }
 
 #[cfg(test)]
@@ -819,7 +824,7 @@ mod tests {
         let rec = [[23.0, 20.0, 20.0], [26.0, 20.0, 20.0]];
         let mut p = params(0);
         p.rays = 40000;
-        let h = trace(&g, src, &rec, &p);
+        let h = trace(&g, src, &rec, &p).unwrap();
         let e: Vec<f64> = (0..2)
             .map(|i| {
                 h.receiver(i)
@@ -842,7 +847,11 @@ mod tests {
         );
         // The hybrid rule: from order 1 on, the fully absorbing room records nothing.
         p.record_from = 1;
-        assert!(trace(&g, src, &rec, &p).data.iter().all(|&v| v == 0.0));
+        assert!(trace(&g, src, &rec, &p)
+            .unwrap()
+            .data
+            .iter()
+            .all(|&v| v == 0.0));
     }
 
     #[test]
@@ -852,7 +861,7 @@ mod tests {
         let tot = |a: f64| {
             let s = Scene::shoebox(6.0, 5.0, 3.0, a, 0.0).unwrap();
             let g = Geometry::new(&s);
-            let h = trace(&g, src, &rec, &params(1));
+            let h = trace(&g, src, &rec, &params(1)).unwrap();
             let band = |lo: usize, hi: usize| -> f64 {
                 (lo..hi).map(|b| f64::from(h.data[b * NUM_BANDS + 3])).sum()
             };

@@ -92,9 +92,9 @@ fn acoustics_rir<'py>(
         .py_err()?;
     let h = heading("heading_rad", heading_rad).py_err()?;
     let entry = scene.inner.clone();
-    let out = py
-        .detach(|| rir_points(&entry.scene, &cfg, s, r, binaural.then_some(h)))
-        .py_err()?;
+    let out = super::run_long(py, || {
+        rir_points(&entry.scene, &cfg, s, r, binaural.then_some(h))
+    })?;
     let (ch, len) = (out.len(), out[0].len());
     let flat: Vec<f32> = out.into_iter().flatten().collect();
     PyArray1::from_vec(py, flat).reshape([ch, len])
@@ -142,13 +142,11 @@ fn acoustics_mix<'py>(
         .py_err()?;
     let h = heading("heading_rad", heading_rad).py_err()?;
     let entry = scene.inner.clone();
-    let out = py
-        .detach(|| {
-            let ids = vec![0i64; clip_data.len() / clip_len.max(1)];
-            let bank = ClipBank::new(clip_data, clip_len, &ids, 1, sample_rate)?;
-            mix_points(&entry.scene, &cfg, &srcs, &bank, r, binaural.then_some(h))
-        })
-        .py_err()?;
+    let out = super::run_long(py, || {
+        let ids = vec![0i64; clip_data.len() / clip_len.max(1)];
+        let bank = ClipBank::new(clip_data, clip_len, &ids, 1, sample_rate)?;
+        mix_points(&entry.scene, &cfg, &srcs, &bank, r, binaural.then_some(h))
+    })?;
     let n = out.len() / WAVE_LEN;
     PyArray1::from_vec(py, out).reshape([n, WAVE_LEN])
 }
@@ -191,7 +189,7 @@ fn acoustics_field<'py>(
         .and_then(|v| near(&scene.inner.scene, "source_xyz", v))
         .py_err()?;
     let entry = scene.inner.clone();
-    let out = py.detach(|| energy_field(&entry, &cfg, s)).py_err()?;
+    let out = super::run_long(py, || energy_field(&entry, &cfg, s))?;
     Ok(PyArray1::from_vec(py, out))
 }
 
@@ -345,16 +343,14 @@ impl PyAudioRenderer {
                 target: tg[i] as usize,
             })
             .collect();
-        let out = py
-            .detach(|| {
-                let mut out = vec![0f32; n * output.floats()];
-                self.pool.install(|| {
-                    self.engine
-                        .render_many(&poses, self.source_height, output, &mut out)
-                })?;
-                Ok(out)
-            })
-            .py_err()?;
+        let out = super::run_long(py, || {
+            let mut out = vec![0f32; n * output.floats()];
+            self.pool.install(|| {
+                self.engine
+                    .render_many(&poses, self.source_height, output, &mut out)
+            })?;
+            Ok(out)
+        })?;
         Ok(PyArray1::from_vec(py, out))
     }
 
@@ -374,17 +370,15 @@ impl PyAudioRenderer {
             ))
             .py_err();
         }
-        let out = py
-            .detach(|| {
-                self.engine.rir_between_nodes(
-                    scene,
-                    source_node,
-                    receiver_node,
-                    heading,
-                    self.source_height,
-                )
-            })
-            .py_err()?;
+        let out = super::run_long(py, || {
+            self.engine.rir_between_nodes(
+                scene,
+                source_node,
+                receiver_node,
+                heading,
+                self.source_height,
+            )
+        })?;
         let len = out[0].len();
         let flat: Vec<f32> = out.into_iter().flatten().collect();
         PyArray1::from_vec(py, flat).reshape([2, len])
