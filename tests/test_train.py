@@ -442,23 +442,11 @@ def test_goal_head_trains_on_privileged_targets_and_eval_does_not_read_them(tmp_
     assert without.agent.goal_head is None and "goal" not in without.agent.train_keys()
 
 
-def _segment_gru(gru, x, h0, first):
-    """Reference: one `nn.GRU` call per stretch of steps without an episode start."""
-    t_len, n = first.shape
-    cuts = [0, *(torch.nonzero(first[1:].any(dim=1)).flatten() + 1).tolist(), t_len]
-    h, outs = h0.unsqueeze(0), []
-    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
-        h = h * (~first[a]).to(h.dtype).view(1, n, 1)
-        out, h = gru(x[a:b], h)
-        outs.append(out)
-    return torch.cat(outs), h.squeeze(0)
-
-
 @pytest.mark.parametrize("episode_len", [1, 3, 7, 40])
 def test_masked_gru_matches_nn_gru_cut_at_episode_starts(episode_len):
     """Same outputs, last state and gradients (inputs, initial state, every parameter) as
     nn.GRU restarted per segment, in float64 (tolerance: rounding of 40-step recurrences)."""
-    from savn.models.gru import masked_gru
+    from savn.models.gru import masked_gru, segment_gru
 
     torch.manual_seed(episode_len)
     t_len, n, f, hid = 40, 3, 6, 5
@@ -471,7 +459,7 @@ def test_masked_gru_matches_nn_gru_cut_at_episode_starts(episode_len):
     w_out = torch.randn(t_len, n, hid, dtype=torch.float64)
     w_last = torch.randn(n, hid, dtype=torch.float64)
     results = []
-    for fn in (_segment_gru, masked_gru):
+    for fn in (segment_gru, masked_gru):
         out, h = fn(gru, x, h0, first)
         gru.zero_grad()
         x.grad = h0.grad = None

@@ -101,3 +101,19 @@ def masked_gru(
         x.requires_grad or h0.requires_grad or any(p.requires_grad for p in params)
     )
     return _MaskedGRU.apply(x, h0, keep, *params, save)
+
+
+def segment_gru(
+    gru: nn.GRU, x: torch.Tensor, h0: torch.Tensor, first: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The reference for `masked_gru` (and what savn ran before it): `gru` called once per
+    stretch of steps without an episode start, the state zeroed at each start. Kept for the
+    equivalence test and `scripts/bench_learner.py`."""
+    t_len, n = first.shape
+    cuts = [0, *(torch.nonzero(first[1:].any(dim=1)).flatten() + 1).tolist(), t_len]
+    h, outs = h0.unsqueeze(0), []
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        h = h * (~first[a]).to(h.dtype).view(1, n, 1)
+        out, h = gru(x[a:b], h)
+        outs.append(out)
+    return torch.cat(outs), h.squeeze(0)
