@@ -77,7 +77,7 @@ fn bench_uncached_pose(c: &mut Criterion) {
     let sp = entry.graph.position(3);
     let source = [sp[0], sp[1], 1.5];
     let sa = SceneAcoustics::new(&entry.scene, receivers.clone());
-    let tr = SourceTrace::new(&sa, &cfg, source);
+    let tr = SourceTrace::new(&sa, &cfg, source).expect("not interrupted");
     let fs = f64::from(cfg.sample_rate);
     let kernels = BandKernels::new(fs);
     let noise = TailNoise::new(2 * cfg.rir_len(), fs, cfg.seed).unwrap();

@@ -47,7 +47,8 @@ fn main() {
             src,
             cfg.ism_order,
             SPEED_OF_SOUND * cfg.rir_seconds,
-        );
+        )
+        .expect("not interrupted");
         ism += ms(t);
         let t = Instant::now();
         let e = EdgePaths::new(&sa.geom, src, cfg.ear_height);
@@ -57,7 +58,7 @@ fn main() {
         rays += ms(t);
         std::hint::black_box((&tree, &e, &h));
         let t = Instant::now();
-        let st = SourceTrace::new(&sa, &cfg, src);
+        let st = SourceTrace::new(&sa, &cfg, src).expect("not interrupted");
         let rcv = sa.receivers[((node + n / 2) % n) as usize];
         whole += ms(t);
         let t = Instant::now();

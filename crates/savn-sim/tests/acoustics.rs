@@ -401,7 +401,7 @@ fn rir_energies(
     rcvs: &[[f64; 3]],
 ) -> Vec<(f64, f64)> {
     let sa = SceneAcoustics::new(scene, rcvs.to_vec());
-    let tr = SourceTrace::new(&sa, cfg, src);
+    let tr = SourceTrace::new(&sa, cfg, src).unwrap();
     let kernels = BandKernels::new(16000.0);
     let noise = TailNoise::new(2 * cfg.rir_len(), 16000.0, cfg.seed).unwrap();
     let none = vec![vec![0f32; cfg.rir_len()]];
@@ -584,11 +584,11 @@ fn level_difference_between_closed_rooms_follows_the_diffuse_field_formula() {
     let mut rcvs = in_a.clone();
     rcvs.extend(&in_b);
     let sa = SceneAcoustics::new(&scene, rcvs.clone());
-    let tr = SourceTrace::new(&sa, &cfg, src);
+    let tr = SourceTrace::new(&sa, &cfg, src).unwrap();
     let (l1, _) = band_energies(&sa, &tr, 0..na);
     let (l2, _) = band_energies(&sa, &tr, na..rcvs.len());
     // The receiving room's own decay: a source in room b, the same receivers.
-    let tr_b = SourceTrace::new(&sa, &cfg, [6.8, 2.9, 1.4]);
+    let tr_b = SourceTrace::new(&sa, &cfg, [6.8, 2.9, 1.4]).unwrap();
     let (_, decay_b) = band_energies(&sa, &tr_b, na..rcvs.len());
     let r = transmission_db(40.0);
     let (s_wall, v2) = (4.0 * 2.8, 5.0 * 4.0 * 2.8);
@@ -663,7 +663,7 @@ fn occluded_pairs_do_not_change_when_shifted_by_a_millimetre() {
         let mut crossed = Vec::new();
         for s in (0..n).step_by((n as usize / 6).max(1)) {
             let src = Source::on_node(&graph, s, 1.5, 0, 0).position;
-            let tr = SourceTrace::new(&sa, &cfg, src);
+            let tr = SourceTrace::new(&sa, &cfg, src).unwrap();
             for (k, &node) in nodes.iter().enumerate().take(n as usize) {
                 g.crossed_panels(src, node, &mut crossed);
                 if crossed.is_empty() {
@@ -899,7 +899,7 @@ fn generated_rooms_reverberate_like_furnished_rooms() {
                 }
                 done.push(room.name.clone());
                 let src = Source::on_node(&graph, k as u32, 1.5, 0, 0).position;
-                let tr = SourceTrace::new(&sa, &cfg, src);
+                let tr = SourceTrace::new(&sa, &cfg, src).unwrap();
                 let mut t = Vec::new();
                 for (j, &p) in pos.iter().enumerate().take(n as usize) {
                     let d = ((p[0] - src[0]).powi(2) + (p[1] - src[1]).powi(2)).sqrt();
@@ -991,7 +991,7 @@ fn default_rir_length_keeps_the_decay_down_to_minus_30_db() {
             let sa = SceneAcoustics::new(&scene, pos.clone());
             for s in (0..n).step_by((n as usize / 4).max(1)) {
                 let src = Source::on_node(&graph, s, 1.5, 0, 0).position;
-                let tr = SourceTrace::new(&sa, &long, src);
+                let tr = SourceTrace::new(&sa, &long, src).unwrap();
                 for (j, &p) in pos.iter().enumerate() {
                     let h = tr.hist.receiver(j);
                     let mut e: Vec<f64> = (0..tr.hist.bins)

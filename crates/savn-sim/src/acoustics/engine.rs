@@ -88,19 +88,13 @@ pub struct SourceTrace {
 
 impl SourceTrace {
     /// Image sources, edge paths and the ray-traced tail of `source`; `Err(Interrupted)` when
-    /// Ctrl-C arrives during the trace (every path reachable from Python uses this).
-    pub fn try_new(sa: &SceneAcoustics, cfg: &AudioConfig, source: P3) -> Result<SourceTrace> {
+    /// Ctrl-C arrives during the trace.
+    pub fn new(sa: &SceneAcoustics, cfg: &AudioConfig, source: P3) -> Result<SourceTrace> {
         let max_dist = SPEED_OF_SOUND * cfg.rir_seconds;
-        let tree = ImageTree::try_new(&sa.geom, &sa.vis, source, cfg.ism_order, max_dist)?;
+        let tree = ImageTree::new(&sa.geom, &sa.vis, source, cfg.ism_order, max_dist)?;
         let edges = EdgePaths::new(&sa.geom, source, cfg.ear_height);
         let hist = sa.trace(source, &TraceParams::from_config(cfg, TRANSMIT_SPLIT))?;
         Ok(SourceTrace { tree, edges, hist })
-    }
-
-    /// [`SourceTrace::try_new`] for Rust callers that never request an interrupt (tests,
-    /// benches, examples): the interrupt flag is only set by the Python bindings.
-    pub fn new(sa: &SceneAcoustics, cfg: &AudioConfig, source: P3) -> SourceTrace {
-        Self::try_new(sa, cfg, source).expect("interrupt requested outside the Python bindings")
     }
 
     fn bytes(&self) -> u64 {
@@ -227,7 +221,7 @@ pub fn rir_points(
         }
     }
     let (kernels, noise) = tables(cfg)?;
-    let tr = SourceTrace::try_new(&sa, cfg, source)?;
+    let tr = SourceTrace::new(&sa, cfg, source)?;
     let arr = tr.arrivals(&sa, receiver);
     Ok(render_rir(
         cfg,
@@ -253,7 +247,7 @@ pub fn energy_field(entry: &SceneEntry, cfg: &AudioConfig, source: P3) -> Result
             format!("expected a point inside a room, got {source:?}"),
         ));
     }
-    let tr = SourceTrace::try_new(&sa, cfg, source)?;
+    let tr = SourceTrace::new(&sa, cfg, source)?;
     Ok(sa
         .receivers
         .iter()
@@ -488,7 +482,7 @@ impl Engine {
             src: bits(src),
         };
         let v = self.cache.get_or_try_insert::<SimError>(&key, || {
-            let t = SourceTrace::try_new(sa, &self.cfg, src)?;
+            let t = SourceTrace::new(sa, &self.cfg, src)?;
             let b = t.bytes();
             Ok((Value::Trace(t), b))
         })?;

@@ -80,14 +80,9 @@ fn reflect_wall(p: P3, a: P2, b: P2) -> P3 {
 }
 
 impl ImageTree {
-    /// Image sources of `source` up to `order`, within `max_dist` metres of it.
-    pub fn new(g: &Geometry, vis: &[bool], source: P3, order: u32, max_dist: f64) -> ImageTree {
-        Self::try_new(g, vis, source, order, max_dist)
-            .expect("interrupt requested outside the Python bindings")
-    }
-
-    /// [`ImageTree::new`], `Err(Interrupted)` on Ctrl-C (checked once per parent image).
-    pub fn try_new(
+    /// Image sources of `source` up to `order`, within `max_dist` metres of it;
+    /// `Err(Interrupted)` on Ctrl-C (checked once per parent image).
+    pub fn new(
         g: &Geometry,
         vis: &[bool],
         source: P3,
@@ -329,7 +324,7 @@ mod tests {
         let g = Geometry::new(&s);
         let vis = wall_visibility(&g);
         let src = [2.0, 2.0, 1.5];
-        let t = ImageTree::new(&g, &vis, src, 1, 1e9);
+        let t = ImageTree::new(&g, &vis, src, 1, 1e9).unwrap();
         assert_eq!(t.images.len(), 6);
         let mut out = Vec::new();
         t.arrivals(&g, [4.0, 3.0, 1.2], &mut out);
@@ -344,7 +339,7 @@ mod tests {
         // Second order: 6 + 6 * 5 reflection sequences, but a corner image is reached by two
         // sequences of which exactly one is geometrically valid: 6 + 18 distinct images
         // (4k^2 + 2 of order k in a rectangular room).
-        let t2 = ImageTree::new(&g, &vis, src, 2, 1e9);
+        let t2 = ImageTree::new(&g, &vis, src, 2, 1e9).unwrap();
         assert_eq!(t2.images.len(), 36);
         out.clear();
         t2.arrivals(&g, [4.0, 3.0, 1.2], &mut out);
