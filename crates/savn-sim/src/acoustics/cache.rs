@@ -113,6 +113,20 @@ impl<K: Eq + Hash + Clone, V> LruCache<K, V> {
             ..g.stats
         }
     }
+
+    /// (entries, bytes) of the stored values per kind, `kind(key) < kinds` (what fills the
+    /// budget); kinds out of range are not counted.
+    pub fn usage_by(&self, kinds: usize, kind: impl Fn(&K) -> usize) -> Vec<(u64, u64)> {
+        let g = self.lock();
+        let mut out = vec![(0u64, 0u64); kinds];
+        for (k, (_, _, bytes)) in &g.map {
+            if let Some(slot) = out.get_mut(kind(k)) {
+                slot.0 += 1;
+                slot.1 += bytes;
+            }
+        }
+        out
+    }
 }
 
 #[cfg(test)]
@@ -140,5 +154,13 @@ mod tests {
         // Larger than the budget: returned, not stored.
         assert_eq!(put(9, 1000).len(), 1000);
         assert!(c.stats().used_bytes <= 100);
+        // Usage by kind (odd / even keys here: 3 and 2 are stored) sums to the totals.
+        let by = c.usage_by(2, |k| (*k % 2) as usize);
+        assert_eq!(by, vec![(1, 40), (1, 40)]);
+        let s = c.stats();
+        assert_eq!(
+            (by[0].0 + by[1].0, by[0].1 + by[1].1),
+            (s.entries, s.used_bytes)
+        );
     }
 }

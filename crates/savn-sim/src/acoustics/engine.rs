@@ -270,6 +270,11 @@ pub fn energy_field(entry: &SceneEntry, cfg: &AudioConfig, source: P3) -> Result
         .collect())
 }
 
+/// The kinds of value the RIR cache keeps: per-source traces (image sources, edge paths,
+/// late-energy histograms), per (source, receiver) arrivals and tails, per (source, receiver,
+/// heading) RIR spectra, per clip spectra.
+pub const CACHE_KINDS: [&str; 4] = ["trace", "pair", "rir_spectrum", "clip_spectrum"];
+
 #[derive(Clone, Debug, PartialEq, Eq, Hash)]
 enum Key {
     Trace {
@@ -436,6 +441,16 @@ impl Engine {
 
     pub fn cache_stats(&self) -> CacheStats {
         self.cache.stats()
+    }
+
+    /// (entries, bytes) the cache holds per kind of value, in the order of [`CACHE_KINDS`].
+    pub fn cache_usage(&self) -> Vec<(u64, u64)> {
+        self.cache.usage_by(CACHE_KINDS.len(), |k| match k {
+            Key::Trace { .. } => 0,
+            Key::Arrivals { .. } => 1,
+            Key::Spectrum { .. } => 2,
+            Key::Clip(_) => 3,
+        })
     }
 
     /// Buffers for [`Engine::render`], one per worker or env.

@@ -401,6 +401,12 @@ pub(crate) fn stats_dict<'py>(py: Python<'py>, e: &Engine) -> PyResult<Bound<'py
     d.set_item("hits", s.hits)?;
     d.set_item("misses", s.misses)?;
     d.set_item("evictions", s.evictions)?;
+    // What fills the budget: `<kind>_entries` / `<kind>_bytes` per kind of value.
+    let usage = e.cache_usage();
+    for (name, (entries, bytes)) in crate::acoustics::engine::CACHE_KINDS.iter().zip(usage) {
+        d.set_item(format!("{name}_entries"), entries)?;
+        d.set_item(format!("{name}_bytes"), bytes)?;
+    }
     Ok(d)
 }
 
