@@ -67,14 +67,12 @@ def keep_freed_memory() -> bool:
     this. The threshold goes to glibc's maximum (32 MiB) and the heap is trimmed only above
     1 GiB free. No-op (False) where the C library is not glibc."""
     import ctypes
-    import ctypes.util
+    import platform
 
-    name = ctypes.util.find_library("c")
-    if not name or not hasattr(os, "sched_getaffinity"):
+    if platform.libc_ver()[0] != "glibc":
         return False
     try:
-        libc = ctypes.CDLL(name)
-        mallopt = libc.mallopt
+        mallopt = ctypes.CDLL("libc.so.6").mallopt
     except (OSError, AttributeError):
         return False
     m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3

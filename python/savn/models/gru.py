@@ -14,7 +14,7 @@ call per step; on this machine's CPU that made the recurrent part of a PPO minib
 is one matrix product, the loop does only the [N, H] x [H, 3H] recurrence and the gate
 arithmetic, and the backward pass (written out below) forms the weight gradients as one product
 over all steps instead of one per step. The result is the same function as `nn.GRU` with the
-state zeroed per segment (tests/test_models.py compares outputs and gradients), so
+state zeroed per segment (tests/test_train.py compares outputs and gradients), so
 checkpoints hold the same `gru.*` parameters.
 """
 
