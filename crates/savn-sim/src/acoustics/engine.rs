@@ -18,13 +18,14 @@ use crate::resources::{ClipBank, SceneEntry};
 use crate::scene::{Scene, NUM_BANDS};
 use crate::util::splitmix;
 
+use super::bake::BakedScene;
 use super::binaural::{
     cos_to_left_ear, fade_out, render_arrivals, woodworth_delay, BandKernels, Head, TailNoise,
 };
 use super::cache::{CacheStats, LruCache};
 use super::ism::{wall_visibility, ImageTree};
 use super::paths::{direct_arrivals, Arrival, EdgePaths, Geometry, P3};
-use super::raytrace::{trace_in, Cells, Histograms, TraceParams, TRANSMIT_SPLIT};
+use super::raytrace::{trace_in, Cells, Histograms, ReceiverMap, TraceParams, TRANSMIT_SPLIT};
 use super::{AudioConfig, SPEED_OF_SOUND};
 
 /// Acoustic view of one scene.
@@ -34,9 +35,9 @@ pub struct SceneAcoustics {
     pub vis: Vec<bool>,
     /// Receiver points: nav nodes at ear height (index = node id).
     pub receivers: Vec<P3>,
-    /// The ray tracer's room cells, built by the first trace (they depend on the scene and
-    /// the receiver radius only).
-    cells: OnceLock<Cells>,
+    /// The ray tracer's room cells and the receivers' map over them, built by the first trace
+    /// (they depend on the scene, the receivers and the receiver radius only).
+    grid: OnceLock<(Cells, Arc<ReceiverMap>)>,
 }
 
 impl SceneAcoustics {
@@ -47,25 +48,36 @@ impl SceneAcoustics {
             geom,
             vis,
             receivers,
-            cells: OnceLock::new(),
+            grid: OnceLock::new(),
         }
+    }
+
+    /// The cells for `radius` and the receivers' map over them (kept for the first radius
+    /// asked for; another one is built on each call).
+    fn grid(&self, radius: f64) -> std::borrow::Cow<'_, (Cells, Arc<ReceiverMap>)> {
+        let build = || {
+            let cells = Cells::new(&self.geom, radius);
+            let map = Arc::new(ReceiverMap::new(&cells, &self.receivers));
+            (cells, map)
+        };
+        let g = self.grid.get_or_init(build);
+        if g.0.radius() == radius {
+            std::borrow::Cow::Borrowed(g)
+        } else {
+            std::borrow::Cow::Owned(build())
+        }
+    }
+
+    /// Which histogram rows the receivers read, for cells of `radius`.
+    pub fn receiver_map(&self, radius: f64) -> Arc<ReceiverMap> {
+        self.grid(radius).1.clone()
     }
 
     /// The ray-traced late-energy histograms of `source` at every receiver;
     /// `Err(Interrupted)` on Ctrl-C (nothing partial is returned).
     pub fn trace(&self, source: P3, p: &TraceParams) -> Result<Histograms> {
-        let cells = self.cells.get_or_init(|| Cells::new(&self.geom, p.radius));
-        if cells.radius() == p.radius {
-            trace_in(&self.geom, cells, source, &self.receivers, p)
-        } else {
-            trace_in(
-                &self.geom,
-                &Cells::new(&self.geom, p.radius),
-                source,
-                &self.receivers,
-                p,
-            )
-        }
+        let g = self.grid(p.radius);
+        trace_in(&self.geom, &g.0, &g.1, source, p)
     }
 }
 
@@ -94,6 +106,24 @@ impl SourceTrace {
         let tree = ImageTree::new(&sa.geom, &sa.vis, source, cfg.ism_order, max_dist)?;
         let edges = EdgePaths::new(&sa.geom, source, cfg.ear_height);
         let hist = sa.trace(source, &TraceParams::from_config(cfg, TRANSMIT_SPLIT))?;
+        Ok(SourceTrace { tree, edges, hist })
+    }
+
+    /// [`SourceTrace::new`] with the histograms of source `index` of a bake of this scene
+    /// (image sources and edge paths are computed: they cost well under a millisecond).
+    pub fn from_bake(
+        sa: &SceneAcoustics,
+        cfg: &AudioConfig,
+        source: P3,
+        store: Arc<BakedScene>,
+        index: usize,
+    ) -> Result<SourceTrace> {
+        let max_dist = SPEED_OF_SOUND * cfg.rir_seconds;
+        let tree = ImageTree::new(&sa.geom, &sa.vis, source, cfg.ism_order, max_dist)?;
+        let edges = EdgePaths::new(&sa.geom, source, cfg.ear_height);
+        let p = TraceParams::from_config(cfg, TRANSMIT_SPLIT);
+        let bins = (p.max_time / p.bin_s).ceil() as usize;
+        let hist = Histograms::baked(bins, p.bin_s, sa.receiver_map(p.radius), store, index);
         Ok(SourceTrace { tree, edges, hist })
     }
 
@@ -128,7 +158,7 @@ pub fn render_tail(
     let ears: Vec<usize> = (0..channels).collect();
     let mut outs: Vec<&mut [f32]> = out.iter_mut().map(|o| o.as_mut_slice()).collect();
     noise.add_tails(
-        hist.receiver(receiver),
+        &hist.receiver(receiver),
         hist,
         fs,
         &ears,
@@ -395,6 +425,9 @@ pub struct Engine {
     scenes: Vec<OnceLock<SceneAcoustics>>,
     cache: LruCache<Key, Value>,
     bank: Arc<ClipBank>,
+    /// Per scene, the bakes opened so far: (source height bits, the bake if there is one).
+    bakes: Vec<std::sync::Mutex<Vec<(u64, Option<Arc<BakedScene>>)>>>,
+    baked_traces: std::sync::atomic::AtomicU64,
 }
 
 impl std::fmt::Debug for Engine {
@@ -433,6 +466,8 @@ impl Engine {
             noise,
             plans: Plans::new(WAVE_LEN, cfg.rir_len()),
             scenes: scenes.iter().map(|_| OnceLock::new()).collect(),
+            bakes: scenes.iter().map(|_| Default::default()).collect(),
+            baked_traces: Default::default(),
             entries: scenes,
             cache: LruCache::new(cfg.cache_bytes),
             bank,
@@ -441,6 +476,35 @@ impl Engine {
 
     pub fn cache_stats(&self) -> CacheStats {
         self.cache.stats()
+    }
+
+    /// Traces read from a bake instead of traced (`audio.bake_dir`).
+    pub fn baked_traces(&self) -> u64 {
+        self.baked_traces.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// The bake of scene `idx` holding `src`, with the source's index in it, if there is one.
+    fn baked_source(
+        &self,
+        idx: usize,
+        entry: &SceneEntry,
+        sa: &SceneAcoustics,
+        src: P3,
+    ) -> Result<Option<(Arc<BakedScene>, usize)>> {
+        let Some(dir) = &self.cfg.bake_dir else {
+            return Ok(None);
+        };
+        let height = src[2].to_bits();
+        let mut open = self.bakes[idx].lock().unwrap_or_else(|e| e.into_inner());
+        let store = match open.iter().find(|(h, _)| *h == height) {
+            Some((_, s)) => s.clone(),
+            None => {
+                let s = BakedScene::open(entry, sa, &self.cfg, src[2], dir)?.map(Arc::new);
+                open.push((height, s.clone()));
+                s
+            }
+        };
+        Ok(store.and_then(|s| s.source_index(src).map(|i| (s, i))))
     }
 
     /// (entries, bytes) the cache holds per kind of value, in the order of [`CACHE_KINDS`].
@@ -497,7 +561,15 @@ impl Engine {
             src: bits(src),
         };
         let v = self.cache.get_or_try_insert::<SimError>(&key, || {
-            let t = SourceTrace::new(sa, &self.cfg, src)?;
+            let t = match self.baked_source(idx, entry, sa, src)? {
+                Some((store, i)) => {
+                    let t = SourceTrace::from_bake(sa, &self.cfg, src, store, i)?;
+                    self.baked_traces
+                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    t
+                }
+                None => SourceTrace::new(sa, &self.cfg, src)?,
+            };
             let b = t.bytes();
             Ok((Value::Trace(t), b))
         })?;

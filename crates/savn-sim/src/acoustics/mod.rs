@@ -22,6 +22,7 @@
 //! Conventions: speed of sound 343 m/s, discrete arrival amplitude 1/r (r in metres, clamped at
 //! [`MIN_DISTANCE`]), energy histograms in the same units (sum of squared samples per bin).
 
+pub mod bake;
 pub mod binaural;
 pub mod cache;
 pub mod engine;
@@ -76,6 +77,10 @@ pub struct AudioConfig {
     pub cache_bytes: u64,
     /// Seed of the ray tracer and tail noise (results are a pure function of it and the scene).
     pub seed: u64,
+    /// Folder of baked traces (`savn acoustics bake`; [`bake`]): a source whose scene has a
+    /// bake there for these settings reads its histograms from it instead of tracing. None:
+    /// every source is traced.
+    pub bake_dir: Option<std::path::PathBuf>,
 }
 
 impl Default for AudioConfig {
@@ -93,6 +98,7 @@ impl Default for AudioConfig {
             hrtf: None,
             cache_bytes: 1 << 30,
             seed: 0,
+            bake_dir: None,
         }
     }
 }

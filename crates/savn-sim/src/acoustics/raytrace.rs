@@ -27,6 +27,8 @@
 //! spheres only), so 500 rays give the noise that 2 000 gave the spheres, at a quarter of the
 //! cost (issue 10; `examples/cold_source.rs`).
 
+use std::sync::Arc;
+
 use rand::Rng;
 use rayon::prelude::*;
 
@@ -97,27 +99,167 @@ impl TraceParams {
     }
 }
 
-/// Energy histograms: `data[(receiver * bins + bin) * NUM_BANDS + band]`.
-#[derive(Clone, Debug, PartialEq)]
+/// Which cells each receiver's estimate reads and the histogram row each of those cells
+/// keeps: a function of the scene's cells and the receivers only (not of the source), built
+/// once per scene and shared by every trace of it. Receivers stand at ear height, so most
+/// cells are never read and keep no row.
+#[derive(Debug)]
+pub struct ReceiverMap {
+    /// Per receiver: (row, weight) of the cells its trilinear stencil reads with weight > 0,
+    /// in stencil order (the order the interpolation adds them in).
+    stencils: Vec<Vec<(u32, f64)>>,
+    /// Per cell: its row, or `NO_ROW`.
+    row_of_cell: Vec<u32>,
+    rows: usize,
+}
+
+const NO_ROW: u32 = u32::MAX;
+
+impl ReceiverMap {
+    pub fn new(cells: &Cells, receivers: &[P3]) -> ReceiverMap {
+        let mut row_of_cell = vec![NO_ROW; cells.len()];
+        let mut rows = 0u32;
+        let stencils = receivers
+            .iter()
+            .map(|&r| {
+                let mut st = Vec::new();
+                for &(c, w) in cells.stencil(r).iter().flatten() {
+                    if w > 0.0 {
+                        if row_of_cell[c] == NO_ROW {
+                            row_of_cell[c] = rows;
+                            rows += 1;
+                        }
+                        st.push((row_of_cell[c], w));
+                    }
+                }
+                st
+            })
+            .collect();
+        ReceiverMap {
+            stencils,
+            row_of_cell,
+            rows: rows as usize,
+        }
+    }
+
+    /// Histogram rows one trace keeps (cells read by some receiver).
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    pub fn num_receivers(&self) -> usize {
+        self.stencils.len()
+    }
+}
+
+/// How histogram values are stored: `q = round(512 * (log2(e) + 64))` in a `u16` (0 = no
+/// energy), i.e. energies from 2^-64 to 2^64 with a relative step of 2^(1/512) (at most 0.068 %
+/// off), half the bytes of f32. Every trace is stored so, computed or baked, so a baked trace
+/// reads exactly what the tracer would have computed.
+pub fn quantize(e: f32) -> u16 {
+    if e.is_nan() || e <= 0.0 {
+        return 0;
+    }
+    let q = ((f64::from(e).log2() + 64.0) * 512.0).round();
+    q.clamp(0.0, 65535.0) as u16
+}
+
+/// The energy a stored value stands for (table lookup).
+#[inline]
+pub fn dequantize(q: u16) -> f32 {
+    static TABLE: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    let t = TABLE.get_or_init(|| {
+        (0..=u16::MAX)
+            .map(|q| {
+                if q == 0 {
+                    0.0
+                } else {
+                    (f64::from(q) / 512.0 - 64.0).exp2() as f32
+                }
+            })
+            .collect()
+    });
+    t[q as usize]
+}
+
+/// Where a trace's rows live.
+#[derive(Debug)]
+enum Rows {
+    /// Computed in this process.
+    Owned(Vec<u16>),
+    /// A source's rows in a memory-mapped bake (`super::bake`).
+    Baked {
+        store: Arc<super::bake::BakedScene>,
+        source: usize,
+    },
+}
+
+/// The late-energy histograms of one source: per cell row, `bins x NUM_BANDS` values
+/// (`[(row * bins + bin) * NUM_BANDS + band]`, quantized: [`quantize`]); a receiver reads the
+/// interpolation of its stencil's rows ([`Histograms::receiver`]).
+#[derive(Debug)]
 pub struct Histograms {
     pub bins: usize,
     pub bin_s: f64,
-    pub data: Vec<f32>,
+    map: Arc<ReceiverMap>,
+    rows: Rows,
 }
 
 impl Histograms {
-    pub fn receiver(&self, r: usize) -> &[f32] {
-        let n = self.bins * NUM_BANDS;
-        &self.data[r * n..(r + 1) * n]
+    /// Histograms over `map` from stored rows (`map.rows() * bins * NUM_BANDS` values).
+    pub(crate) fn baked(
+        bins: usize,
+        bin_s: f64,
+        map: Arc<ReceiverMap>,
+        store: Arc<super::bake::BakedScene>,
+        source: usize,
+    ) -> Histograms {
+        Histograms {
+            bins,
+            bin_s,
+            map,
+            rows: Rows::Baked { store, source },
+        }
     }
+
+    /// All rows of this source, quantized.
+    pub fn rows(&self) -> &[u16] {
+        match &self.rows {
+            Rows::Owned(v) => v,
+            Rows::Baked { store, source } => store.source_rows(*source),
+        }
+    }
+
+    /// Receiver `r`'s histogram, `bins x NUM_BANDS` energies (`[bin * NUM_BANDS + band]`).
+    pub fn receiver(&self, r: usize) -> Vec<f32> {
+        let n = self.bins * NUM_BANDS;
+        let rows = self.rows();
+        let mut out = vec![0f32; n];
+        for &(row, w) in &self.map.stencils[r] {
+            let src = &rows[row as usize * n..][..n];
+            for (o, &q) in out.iter_mut().zip(src) {
+                *o += (w * f64::from(dequantize(q))) as f32;
+            }
+        }
+        out
+    }
+
+    pub fn num_receivers(&self) -> usize {
+        self.map.num_receivers()
+    }
+
+    /// Heap bytes of this trace's rows (a baked trace's rows are mapped from its file: 0).
     pub fn bytes(&self) -> usize {
-        self.data.len() * 4
+        match &self.rows {
+            Rows::Owned(v) => v.len() * 2,
+            Rows::Baked { .. } => 0,
+        }
     }
 }
 
 /// The cells of the late-energy estimate: each room's box split evenly into cells with edges of
 /// at most `2 * radius` (`TraceParams::radius`), so a cell never reaches through a wall.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct Cells {
     /// The `TraceParams::radius` they were built for.
     radius: f64,
@@ -126,7 +268,7 @@ pub struct Cells {
     k_est: Vec<f64>,
 }
 
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 struct RoomCells {
     min: P2,
     max: P2,
@@ -519,44 +661,37 @@ fn lambert(rng: &mut impl Rng, n: P3) -> P3 {
 /// `Err(Interrupted)` when an interrupt is requested (Ctrl-C: `util::check_interrupt`, polled
 /// once per ray), so a partial trace never reaches a cache.
 pub fn trace(g: &Geometry, source: P3, receivers: &[P3], p: &TraceParams) -> Result<Histograms> {
-    trace_in(g, &Cells::new(g, p.radius), source, receivers, p)
+    let cells = Cells::new(g, p.radius);
+    let map = Arc::new(ReceiverMap::new(&cells, receivers));
+    trace_in(g, &cells, &map, source, p)
 }
 
-/// [`trace`] with the scene's cells given (built by `Cells::new(g, p.radius)`).
+/// [`trace`] with the scene's cells (built by `Cells::new(g, p.radius)`) and its receivers'
+/// map over them given.
 pub fn trace_in(
     g: &Geometry,
     cells: &Cells,
+    map: &Arc<ReceiverMap>,
     source: P3,
-    receivers: &[P3],
     p: &TraceParams,
 ) -> Result<Histograms> {
     debug_assert_eq!(cells.radius, p.radius, "cells built for another radius");
+    debug_assert_eq!(
+        cells.len(),
+        map.row_of_cell.len(),
+        "map built over other cells"
+    );
     let bins = (p.max_time / p.bin_s).ceil() as usize;
-    let nc = cells.len();
-    // Each receiver's estimate interpolates the cells around it; only those cells keep a
-    // histogram row (receivers stand at ear height, so most cells are never read).
-    const NONE: u32 = u32::MAX;
-    let stencils: Vec<Option<[(usize, f64); 8]>> =
-        receivers.iter().map(|&r| cells.stencil(r)).collect();
-    let mut row = vec![NONE; nc];
-    let mut rows = 0u32;
-    for st in stencils.iter().flatten() {
-        for &(c, w) in st {
-            if w > 0.0 && row[c] == NONE {
-                row[c] = rows;
-                rows += 1;
-            }
-        }
-    }
-    let mut data = vec![0f32; receivers.len() * bins * NUM_BANDS];
+    let row = &map.row_of_cell;
+    let rows = map.rows;
     if p.rays == 0 || rows == 0 {
         return Ok(Histograms {
             bins,
             bin_s: p.bin_s,
-            data,
+            map: map.clone(),
+            rows: Rows::Owned(vec![0; rows * bins * NUM_BANDS]),
         });
     }
-    let rows = rows as usize;
     let accel = Accel::new(g);
     let max_len = p.max_time * SPEED_OF_SOUND;
     let e0 = 1.0 / f64::from(p.rays);
@@ -633,7 +768,7 @@ pub fn trace_in(
                                 break;
                             }
                             let c = cells.cell_in(rm, at);
-                            if row[c] == NONE {
+                            if row[c] == NO_ROW {
                                 continue;
                             }
                             let base = (row[c] as usize * bins + bin) * NUM_BANDS;
@@ -729,21 +864,11 @@ pub fn trace_in(
     // The stencil reaches up to 1.5 cells from the receiver, so energy can show up to
     // `Cells::support` / c before it would at a point (the RIR drops what comes before the
     // first arrival: `render_rir_with_tail`).
-    let n = bins * NUM_BANDS;
-    for (out, st) in data.chunks_exact_mut(n).zip(&stencils) {
-        for &(c, w) in st.iter().flatten() {
-            if w > 0.0 {
-                let src = &cdata[row[c] as usize * n..][..n];
-                for (o, &v) in out.iter_mut().zip(src) {
-                    *o += (w * f64::from(v)) as f32;
-                }
-            }
-        }
-    }
     Ok(Histograms {
         bins,
         bin_s: p.bin_s,
-        data,
+        map: map.clone(),
+        rows: Rows::Owned(cdata.into_iter().map(quantize).collect()),
     })
 }
 
@@ -817,6 +942,22 @@ mod tests {
     }
 
     #[test]
+    fn quantized_energies_stay_within_their_step() {
+        assert_eq!(quantize(0.0), 0);
+        assert_eq!(quantize(-1.0), 0);
+        assert_eq!(dequantize(0), 0.0);
+        let mut worst = 0f64;
+        for k in 0..20000 {
+            let e = (f64::from(k) / 20000.0 * 100.0 - 70.0).exp2() as f32;
+            let back = dequantize(quantize(e));
+            worst = worst.max((f64::from(back) / f64::from(e) - 1.0).abs());
+        }
+        // Half a step of 2^(1/512), plus f32 rounding.
+        assert!(worst < 6.8e-4, "{worst}");
+        assert!(worst > 5e-4, "{worst}: the step is coarser than that");
+    }
+
+    #[test]
     fn direct_energy_matches_inverse_square_in_free_field() {
         let s = Scene::shoebox(40.0, 40.0, 40.0, 1.0, 0.0).unwrap();
         let g = Geometry::new(&s);
@@ -849,9 +990,9 @@ mod tests {
         p.record_from = 1;
         assert!(trace(&g, src, &rec, &p)
             .unwrap()
-            .data
+            .rows()
             .iter()
-            .all(|&v| v == 0.0));
+            .all(|&v| v == 0));
     }
 
     #[test]
@@ -862,8 +1003,9 @@ mod tests {
             let s = Scene::shoebox(6.0, 5.0, 3.0, a, 0.0).unwrap();
             let g = Geometry::new(&s);
             let h = trace(&g, src, &rec, &params(1)).unwrap();
+            let r0 = h.receiver(0);
             let band = |lo: usize, hi: usize| -> f64 {
-                (lo..hi).map(|b| f64::from(h.data[b * NUM_BANDS + 3])).sum()
+                (lo..hi).map(|b| f64::from(r0[b * NUM_BANDS + 3])).sum()
             };
             (band(10, 30), band(50, 70))
         };
