@@ -24,6 +24,7 @@ GROUPS = {
     "data": "sound banks (ESC-50 preparation, the synthetic bank)",
     "viz": "pictures: scenes, fields, views, sounds",
     "bench": "benchmarks (results printed and written as JSON)",
+    "acoustics": "acoustic precomputation (bake the ray-traced tails of a scene set)",
 }
 
 

@@ -170,7 +170,9 @@ class Config:
     def env_json(self) -> str:
         """The env section for the Rust core (a named head under `audio.hrtf` resolved to its
         table, `savn.hrtf`)."""
-        return json.dumps(hrtf.resolve_env(self.env))
+        from savn import bake
+
+        return json.dumps(bake.resolve_env(hrtf.resolve_env(self.env)))
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -238,8 +240,11 @@ def _section(name: str, cls, sec: Any):
 
 
 def default_env() -> dict[str, Any]:
-    """Every env field with its default, from the Rust core."""
-    return json.loads(_sim.default_config_json())
+    """Every env field with its default, from the Rust core; `audio.bake_dir` is `auto`
+    (`savn.bake`: the user's bake folder) where the core's own default reads no bake."""
+    d = json.loads(_sim.default_config_json())
+    d["audio"]["bake_dir"] = "auto"
+    return d
 
 
 def _check_keys(d: dict, defaults: dict, where: str) -> None:

@@ -1,12 +1,13 @@
 """Audio commands: `savn viz field` (audio-field heatmap), `savn listen` (binaural WAV along a
-path) and `savn bench audio` (per-step audio and RIR benchmarks, `savn.bench.audio`)."""
+path), `savn bench audio` (per-step audio and RIR benchmarks, `savn.bench.audio`) and
+`savn acoustics bake` (precomputed traces, `savn.bake`)."""
 
 from __future__ import annotations
 
 import time
 from pathlib import Path
 
-from savn.commands import add_scene_args, positive_int
+from savn.commands import add_config_args, add_scene_args, config_from_args, positive_int
 
 
 def register(groups) -> None:
@@ -53,6 +54,29 @@ def register(groups) -> None:
     p.add_argument("--no-pra", action="store_true", help="skip the pyroomacoustics comparison")
     p.add_argument("--out", default="runs/bench/audio.json", help="JSON results")
     p.set_defaults(func=cmd_bench)
+
+    p = groups["acoustics"].add_parser(
+        "bake",
+        help="precompute the ray-traced tail of a source on every node of a scene set",
+        description="Traces every navigation node of the config's scenes as a source (at "
+        "env.episode.source_height) and writes, per scene, the late-energy histograms the "
+        "engine would compute, atomically, under a folder keyed by a hash of everything they "
+        "depend on. Envs of the same settings then read them memory-mapped instead of tracing "
+        "(env.audio.bake_dir, default auto: $SAVN_BAKE_DIR or ~/.cache/savn/bake). Scenes "
+        "already baked are skipped.",
+    )
+    add_config_args(p)
+    p.add_argument(
+        "--splits",
+        nargs="+",
+        default=["train"],
+        choices=["train", "val", "test"],
+        help="scene splits to bake (default: train)",
+    )
+    p.add_argument("--dir", default=None, help="bake folder (default: env.audio.bake_dir)")
+    p.add_argument("--json", default=None, help="write the per-scene report here")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_bake)
 
 
 def cmd_field(args) -> int:
@@ -107,4 +131,29 @@ def cmd_bench(args) -> int:
     from savn.bench import audio
 
     audio.run(args)
+    return 0
+
+
+def cmd_bake(args) -> int:
+    import dataclasses
+
+    from savn import bake
+    from savn.fileio import write_json
+
+    cfg = config_from_args(args)
+    t0 = time.perf_counter()
+    done = bake.bake(cfg, splits=args.splits, out=args.dir, progress=not args.no_progress)
+    wall = time.perf_counter() - t0
+    new = [d for d in done if not d.existed]
+    size = sum(d.bytes for d in done)
+    for d in done:
+        state = "already baked" if d.existed else f"baked in {d.seconds:.1f} s"
+        print(f"{d.scene}: {d.sources} sources, {d.bytes / 2**20:.1f} MiB, {state}")
+    print(
+        f"{len(done)} scenes ({len(new)} baked now) in {wall:.1f} s, "
+        f"{size / 2**30:.2f} GiB under {Path(done[0].path).parent if done else args.dir}"
+    )
+    if args.json:
+        scenes = [dataclasses.asdict(d) for d in done]
+        write_json(args.json, {"splits": args.splits, "seconds": wall, "scenes": scenes})
     return 0

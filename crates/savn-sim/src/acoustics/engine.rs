@@ -413,6 +413,9 @@ pub struct AudioScratch {
     wave: Vec<f32>,
 }
 
+/// A scene's bakes looked up so far: (source height bits, the bake if there is one).
+type OpenBakes = Vec<(u64, Option<Arc<BakedScene>>)>;
+
 /// The acoustic engine: RIRs and per-step audio over its own scenes and clip bank, under its
 /// own cache budget. `Sync`: one engine serves every worker of its owner.
 pub struct Engine {
@@ -425,8 +428,8 @@ pub struct Engine {
     scenes: Vec<OnceLock<SceneAcoustics>>,
     cache: LruCache<Key, Value>,
     bank: Arc<ClipBank>,
-    /// Per scene, the bakes opened so far: (source height bits, the bake if there is one).
-    bakes: Vec<std::sync::Mutex<Vec<(u64, Option<Arc<BakedScene>>)>>>,
+    /// Per scene, the bakes opened so far.
+    bakes: Vec<std::sync::Mutex<OpenBakes>>,
     baked_traces: std::sync::atomic::AtomicU64,
 }
 

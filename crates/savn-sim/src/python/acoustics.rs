@@ -390,6 +390,93 @@ impl PyAudioRenderer {
     }
 }
 
+/// Writes the bake of one scene (`acoustics::bake::BakeWriter`): `step(k)` traces and writes
+/// the next k sources (interruptible), `finish()` renames the complete file into place; a
+/// writer dropped unfinished removes its temporary file.
+#[pyclass(name = "BakeWriter", module = "savn._sim", unsendable)]
+pub struct PyBakeWriter {
+    inner: Option<crate::acoustics::bake::BakeWriter>,
+}
+
+impl PyBakeWriter {
+    fn writer(&mut self) -> PyResult<&mut crate::acoustics::bake::BakeWriter> {
+        self.inner
+            .as_mut()
+            .ok_or_else(|| SimError::argument("bake", "this writer has finished"))
+            .py_err()
+    }
+}
+
+#[pymethods]
+impl PyBakeWriter {
+    #[new]
+    #[pyo3(signature = (scene, audio_json, source_height, dir))]
+    fn new(
+        py: Python<'_>,
+        scene: PyRef<'_, PyScene>,
+        audio_json: &str,
+        source_height: f64,
+        dir: std::path::PathBuf,
+    ) -> PyResult<Self> {
+        let cfg = audio_config(Some(audio_json)).py_err()?;
+        let entry = scene.inner.clone();
+        let w = py
+            .detach(|| crate::acoustics::bake::BakeWriter::new(entry, &cfg, source_height, &dir))
+            .py_err()?;
+        Ok(PyBakeWriter { inner: Some(w) })
+    }
+
+    /// The final path of the bake.
+    #[getter]
+    fn path(&mut self) -> PyResult<std::path::PathBuf> {
+        Ok(self.writer()?.path().to_path_buf())
+    }
+
+    /// A complete bake of this key was already there (nothing to trace).
+    #[getter]
+    fn existed(&mut self) -> PyResult<bool> {
+        Ok(self.writer()?.existed())
+    }
+
+    /// Sources to trace in all (0 when the bake existed).
+    #[getter]
+    fn total(&mut self) -> PyResult<usize> {
+        Ok(self.writer()?.total())
+    }
+
+    #[getter]
+    fn done(&mut self) -> PyResult<usize> {
+        Ok(self.writer()?.done())
+    }
+
+    /// Bytes of the complete file.
+    #[getter]
+    fn file_bytes(&mut self) -> PyResult<u64> {
+        Ok(self.writer()?.file_bytes())
+    }
+
+    /// Traces and writes the next `k` sources; returns how many (0 when all are done).
+    fn step(&mut self, py: Python<'_>, k: usize) -> PyResult<usize> {
+        let w = self.writer()?;
+        super::run_long(py, || w.step(k))
+    }
+
+    /// Renames the complete bake into place; returns its path.
+    fn finish(&mut self, py: Python<'_>) -> PyResult<std::path::PathBuf> {
+        let w = self
+            .inner
+            .take()
+            .ok_or_else(|| SimError::argument("bake", "this writer has finished"))
+            .py_err()?;
+        py.detach(|| w.finish()).py_err()
+    }
+
+    /// Drops the writer now (removing an unfinished temporary file).
+    fn close(&mut self) {
+        self.inner = None;
+    }
+}
+
 /// An engine's cache counters as a dict.
 pub(crate) fn stats_dict<'py>(py: Python<'py>, e: &Engine) -> PyResult<Bound<'py, PyDict>> {
     let s = e.cache_stats();
@@ -401,6 +488,7 @@ pub(crate) fn stats_dict<'py>(py: Python<'py>, e: &Engine) -> PyResult<Bound<'py
     d.set_item("hits", s.hits)?;
     d.set_item("misses", s.misses)?;
     d.set_item("evictions", s.evictions)?;
+    d.set_item("baked_traces", e.baked_traces())?;
     // What fills the budget: `<kind>_entries` / `<kind>_bytes` per kind of value.
     let usage = e.cache_usage();
     for (name, (entries, bytes)) in crate::acoustics::engine::CACHE_KINDS.iter().zip(usage) {
@@ -417,5 +505,6 @@ pub(crate) fn register(m: &Bound<PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(acoustics_field, m)?)?;
     m.add_function(wrap_pyfunction!(acoustics_line_of_sight_itd, m)?)?;
     m.add_class::<PyAudioRenderer>()?;
+    m.add_class::<PyBakeWriter>()?;
     Ok(())
 }
