@@ -301,6 +301,9 @@ def test_bench_soak_reports_rss_and_cache(tmp_path, capsys):
     res = json.loads(out.read_text())
     assert [r["env_steps"] for r in res["reports"]] == [20, 40, 60]
     assert all(r["rss_bytes"] > 0 for r in res["reports"])
+    # Linux splits RSS into what the process holds and mapped files (bakes, libraries).
+    assert all(0 < r["rss_anon_bytes"] < r["rss_bytes"] for r in res["reports"])
+    assert all(r["rss_file_bytes"] > 0 for r in res["reports"])
     assert res["cache_within_budget"]
     assert "RSS drift" in capsys.readouterr().out
 

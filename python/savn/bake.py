@@ -88,17 +88,23 @@ def bake(cfg, splits=("train",), out: str | Path | None = None, progress: bool =
     results: list[SceneBake] = []
     for split in splits:
         scenes = _sim.scene_set(cfg.env_json(), split)
-        writers = [_sim.BakeWriter(s, audio_json, height, str(out)) for s in scenes]
-        todo = sum(w.total for w in writers)
-        bar = tqdm(total=todo, desc=f"bake {split}", unit="src", disable=not progress)
+        total = sum(s.num_nodes for s in scenes)
+        bar = tqdm(total=total, desc=f"bake {split}", unit="src", disable=not progress)
         try:
-            for s, w in zip(scenes, writers, strict=True):
+            for s in scenes:
                 t0 = time.perf_counter()
-                existed = w.existed
-                while (n := w.step(chunk)) > 0:
-                    bar.update(n)
-                size = w.file_bytes
-                path = w.finish()
+                # One writer (one temporary file) at a time.
+                w = _sim.BakeWriter(s, audio_json, height, str(out))
+                try:
+                    existed = w.existed
+                    if existed:
+                        bar.update(s.num_nodes)
+                    while (n := w.step(chunk)) > 0:
+                        bar.update(n)
+                    size = w.file_bytes
+                    path = w.finish()
+                finally:
+                    w.close()
                 results.append(
                     SceneBake(
                         scene=s.id,
@@ -111,6 +117,4 @@ def bake(cfg, splits=("train",), out: str | Path | None = None, progress: bool =
                 )
         finally:
             bar.close()
-            for w in writers:
-                w.close()
     return results

@@ -24,6 +24,22 @@ def rss_bytes() -> int:
         return int(peak) * 1024
 
 
+def rss_split() -> tuple[int, int] | None:
+    """(anonymous, file-backed) resident bytes (Linux /proc/self/status: RssAnon, RssFile +
+    RssShmem), or None elsewhere. Mapped bakes (`savn.bake`) are file-backed: page cache the
+    kernel drops under pressure, growing as more of them is read, not memory the process holds."""
+    try:
+        kb = {}
+        with open("/proc/self/status") as f:
+            for line in f:
+                k, _, v = line.partition(":")
+                if k in ("RssAnon", "RssFile", "RssShmem"):
+                    kb[k] = int(v.split()[0])
+        return kb["RssAnon"] * 1024, (kb["RssFile"] + kb.get("RssShmem", 0)) * 1024
+    except (OSError, ValueError, KeyError, IndexError):
+        return None
+
+
 def run(cfg, num_envs: int, steps: int, every: int, seed: int, out: str | None) -> dict:
     """Steps `num_envs` envs with uniformly random actions until `steps` env steps (batch
     steps x num_envs) are done, reporting every `every` env steps. Returns (and writes to
@@ -38,17 +54,24 @@ def run(cfg, num_envs: int, steps: int, every: int, seed: int, out: str | None) 
     next_report = every
     t0 = time.perf_counter()
     print(f"soak: {num_envs} envs, {steps} env steps, report every {every}")
-    print(f"{'env steps':>12} {'seconds':>9} {'RSS MiB':>9} {'cache MiB':>10} {'budget MiB':>11}")
+    print(
+        f"{'env steps':>12} {'seconds':>9} {'RSS MiB':>9} {'anon MiB':>9} {'file MiB':>9} "
+        f"{'cache MiB':>10} {'budget MiB':>11} {'baked':>7}"
+    )
     while done < steps:
         env.step(rng.integers(0, 4, num_envs))
         done += num_envs
         if done >= next_report or done >= steps:
             next_report += every
             st = env._sim.cache_stats() or {}
+            split = rss_split()
             row = {
                 "env_steps": done,
                 "seconds": round(time.perf_counter() - t0, 2),
                 "rss_bytes": rss_bytes(),
+                "rss_anon_bytes": None if split is None else split[0],
+                "rss_file_bytes": None if split is None else split[1],
+                "baked_traces": int(st.get("baked_traces", 0)),
                 "cache_used_bytes": int(st.get("used_bytes", 0)),
                 "cache_peak_bytes": int(st.get("peak_bytes", 0)),
                 "cache_budget_bytes": int(st.get("budget_bytes", 0)),
@@ -56,13 +79,27 @@ def run(cfg, num_envs: int, steps: int, every: int, seed: int, out: str | None) 
             }
             rows.append(row)
             mib = 1 << 20
+            anon, file = (
+                ("-", "-") if split is None else (f"{split[0] / mib:.1f}", f"{split[1] / mib:.1f}")
+            )
             print(
-                f"{done:>12} {row['seconds']:>9.1f} {row['rss_bytes'] / mib:>9.1f} "
-                f"{row['cache_used_bytes'] / mib:>10.1f} {row['cache_budget_bytes'] / mib:>11.1f}"
+                f"{done:>12} {row['seconds']:>9.1f} {row['rss_bytes'] / mib:>9.1f} {anon:>9} "
+                f"{file:>9} {row['cache_used_bytes'] / mib:>10.1f} "
+                f"{row['cache_budget_bytes'] / mib:>11.1f} {row['baked_traces']:>7}"
             )
     env.close()
-    warm = [r["rss_bytes"] for r in rows[1:]] or [rows[-1]["rss_bytes"]]
-    drift = (max(warm) - min(warm)) / max(min(warm), 1)
+
+    def drift_of(key):
+        vals = [r[key] for r in rows[1:]] or [rows[-1][key]]
+        if any(v is None for v in vals):
+            return None
+        return (max(vals) - min(vals)) / max(min(vals), 1)
+
+    total_drift = drift_of("rss_bytes")
+    anon_drift = drift_of("rss_anon_bytes")
+    # The memory the process holds: anonymous RSS where the OS tells it apart (mapped bakes
+    # grow the file-backed part as more of them is read), else the whole RSS.
+    drift = total_drift if anon_drift is None else anon_drift
     over = [
         r
         for r in rows
@@ -75,12 +112,16 @@ def run(cfg, num_envs: int, steps: int, every: int, seed: int, out: str | None) 
         "seed": seed,
         "reports": rows,
         "rss_drift_after_warmup": drift,
+        "rss_total_drift_after_warmup": total_drift,
+        "rss_anon_drift_after_warmup": anon_drift,
         "cache_within_budget": not over,
         "env_steps_per_s": steps / max(rows[-1]["seconds"], 1e-9),
     }
+    what = "RSS" if anon_drift is None else "anonymous RSS"
     print(
-        f"RSS drift after the first report: {100 * drift:.2f} % (flat: < 5 %); cache within "
-        f"budget: {'yes' if not over else 'NO'}; {res['env_steps_per_s']:.0f} env steps/s"
+        f"{what} drift after the first report: {100 * drift:.2f} % (flat: < 5 %; whole RSS "
+        f"{100 * total_drift:.2f} %); cache within budget: {'yes' if not over else 'NO'}; "
+        f"{res['env_steps_per_s']:.0f} env steps/s"
     )
     if out:
         write_json(Path(out), res)

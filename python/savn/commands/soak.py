@@ -17,8 +17,10 @@ def register(groups) -> None:
         help="RSS and RIR-cache size over a long random-policy run (memory must stay flat)",
         description="Step a batch env with uniformly random actions for --steps env steps "
         "(batch steps x --envs) and print resident memory and the RIR cache's size against its "
-        "budget every --every env steps; exits 1 with --check if RSS drifts more than 5 %% "
-        "after the first report or the cache exceeds its budget.",
+        "budget every --every env steps; exits 1 with --check if the memory the process holds "
+        "(anonymous RSS on Linux, where mapped bakes are reported apart as file-backed; RSS "
+        "elsewhere) drifts more than 5 %% after the first report or the cache exceeds its "
+        "budget.",
         steps=1_000_000,
         steps_help="env steps in all",
         out="runs/bench/soak.json",

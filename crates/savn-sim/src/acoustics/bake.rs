@@ -214,7 +214,7 @@ pub struct BakedScene {
 impl BakedScene {
     /// The bake of `entry` for sources `source_height` above the floor under `dir`, if one
     /// has been made; an error names a file that is there but unreadable or not a whole bake.
-    pub(crate) fn open(
+    pub fn open(
         entry: &SceneEntry,
         sa: &SceneAcoustics,
         cfg: &AudioConfig,

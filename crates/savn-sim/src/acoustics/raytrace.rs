@@ -153,15 +153,32 @@ impl ReceiverMap {
 }
 
 /// How histogram values are stored: `q = round(512 * (log2(e) + 64))` in a `u16` (0 = no
-/// energy), i.e. energies from 2^-64 to 2^64 with a relative step of 2^(1/512) (at most 0.068 %
+/// energy), i.e. energies from 2^-64 to 2^64 with a relative step of 2^(1/512) (at most 0.07 %
 /// off), half the bytes of f32. Every trace is stored so, computed or baked, so a baked trace
-/// reads exactly what the tracer would have computed.
+/// reads exactly what the tracer would have computed. log2 comes from the float's exponent and
+/// a table over the top 16 bits of its mantissa (a trace quantizes ~10^5-10^6 values; libm's
+/// log2 made that a tenth of the trace's time).
 pub fn quantize(e: f32) -> u16 {
-    if e.is_nan() || e <= 0.0 {
+    static LOG2_MANTISSA: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    // NaN, zero, negatives; subnormals (< 2^-126) are far below 2^-64.
+    let bits = e.to_bits();
+    let exp = (bits >> 23) & 0xff;
+    if !(e > 0.0) || exp == 0 {
         return 0;
     }
-    let q = ((f64::from(e).log2() + 64.0) * 512.0).round();
-    q.clamp(0.0, 65535.0) as u16
+    if exp == 0xff {
+        return u16::MAX;
+    }
+    let t = LOG2_MANTISSA.get_or_init(|| {
+        (0..1u32 << 16)
+            .map(|i| (1.0 + (f64::from(i) + 0.5) / 65536.0).log2() as f32)
+            .collect()
+    });
+    let lg = f64::from(exp as i32 - 127) + f64::from(t[((bits >> 7) & 0xffff) as usize]);
+    if lg < -64.0 {
+        return 0;
+    }
+    ((lg + 64.0) * 512.0).round().clamp(1.0, 65535.0) as u16
 }
 
 /// The energy a stored value stands for (table lookup).
@@ -946,14 +963,16 @@ mod tests {
         assert_eq!(quantize(0.0), 0);
         assert_eq!(quantize(-1.0), 0);
         assert_eq!(dequantize(0), 0.0);
+        assert_eq!(quantize(2f32.powi(-70)), 0, "below the range: no energy");
         let mut worst = 0f64;
         for k in 0..20000 {
-            let e = (f64::from(k) / 20000.0 * 100.0 - 70.0).exp2() as f32;
+            let e = (f64::from(k) / 20000.0 * 100.0 - 63.0).exp2() as f32;
             let back = dequantize(quantize(e));
             worst = worst.max((f64::from(back) / f64::from(e) - 1.0).abs());
         }
-        // Half a step of 2^(1/512), plus f32 rounding.
-        assert!(worst < 6.8e-4, "{worst}");
+        // Half a step of 2^(1/512) (6.77e-4), plus half a mantissa bucket of 2^-16 and f32
+        // rounding.
+        assert!(worst < 7.0e-4, "{worst}");
         assert!(worst > 5e-4, "{worst}: the step is coarser than that");
     }
 
