@@ -39,8 +39,12 @@ def _walk(overrides, steps=12):
 
 
 def test_an_env_reads_from_a_bake_exactly_what_it_would_trace(tmp_path, capsys):
+    from savn.config import load_config
+
     d = tmp_path / "bake"
     sets = [a for o in TINY for a in ("--set", o)]
+    cfg = load_config(None, [*TINY, f"env.audio.bake_dir={d}"])
+    assert bake.missing(cfg) == (1, 1)  # what `savn train` warns about
     assert (
         main(
             [
@@ -63,6 +67,8 @@ def test_an_env_reads_from_a_bake_exactly_what_it_would_trace(tmp_path, capsys):
     files = sorted(p.name for p in d.iterdir())
     assert files == [os.path.basename(scene["path"])] and files[0].endswith(".savnbake")
     assert os.path.getsize(scene["path"]) == scene["bytes"] > 0
+    assert bake.missing(cfg) == (0, 1)
+    assert bake.missing(load_config(None, [*TINY, "env.audio.bake_dir=null"])) == (0, 0)
     # A second call finds it and traces nothing.
     assert main(["acoustics", "bake", *sets, "--dir", str(d), "--no-progress"]) == 0
     assert "(0 baked now)" in capsys.readouterr().out

@@ -232,6 +232,9 @@ class BakeWriter:
     def finish(self) -> str: ...
     def close(self) -> None: ...
 
+def bake_path(scene: Scene, audio_json: str, source_height: float, dir: str) -> tuple[str, bool]:
+    """Where the bake of `scene` for these settings lives under `dir`, and whether it is there."""
+
 class AudioRenderer:
     """The batch env's per-step audio over node poses, with an engine and pool of its own."""
 

@@ -55,6 +55,33 @@ def resolve_env(env: dict) -> dict:
     return {**env, "audio": audio}
 
 
+AUDIO_SENSORS = ("audio", "audio_target", "waveform")
+
+
+def _setup(cfg):
+    """(audio JSON without bake_dir, source height, resolved bake folder or None)."""
+    from savn.config import env_value
+
+    env = json.loads(cfg.env_json())
+    audio = env["audio"]
+    height = float(env_value(cfg, "episode.source_height"))
+    return json.dumps({**audio, "bake_dir": None}), height, audio.get("bake_dir")
+
+
+def missing(cfg, split: str = "train") -> tuple[int, int]:
+    """(scenes of `split` without a bake for `cfg`'s settings, scenes): (0, 0) when the env
+    hears nothing or reads no bake."""
+    from savn import _sim
+    from savn.config import env_value
+
+    audio_json, height, d = _setup(cfg)
+    if d is None or not set(env_value(cfg, "sensors")) & set(AUDIO_SENSORS):
+        return 0, 0
+    scenes = _sim.scene_set(cfg.env_json(), split)
+    gone = sum(not _sim.bake_path(s, audio_json, height, d)[1] for s in scenes)
+    return gone, len(scenes)
+
+
 @dataclass
 class SceneBake:
     scene: str
@@ -72,19 +99,16 @@ def bake(cfg, splits=("train",), out: str | Path | None = None, progress: bool =
     from tqdm import tqdm
 
     from savn import _sim
-    from savn.config import ConfigError, env_value
+    from savn.config import ConfigError
 
-    env = json.loads(cfg.env_json())
-    audio = env["audio"]
+    audio_json, height, bake_dir = _setup(cfg)
     if out is None:
-        out = audio.get("bake_dir")
+        out = bake_dir
         if out is None:
             raise ConfigError(
                 "config `env.audio.bake_dir`: null (no bake is read); give --dir or set a folder"
             )
     out = Path(out)
-    height = float(env_value(cfg, "episode.source_height"))
-    audio_json = json.dumps({**audio, "bake_dir": None})
     results: list[SceneBake] = []
     for split in splits:
         scenes = _sim.scene_set(cfg.env_json(), split)

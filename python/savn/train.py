@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from savn import ConfigError
+from savn import ConfigError, bake
 from savn.config import Config, env_value, load_config
 from savn.evaluate import INFO_OBS, AgentRunner, eval_env, evaluate, obs_to_torch
 from savn.fileio import write_text_atomic
@@ -218,6 +218,13 @@ class Trainer:
         if self.dist.is_main:
             for note in notes:
                 print(f"savn: warning: {note}")
+            gone, n = bake.missing(cfg)
+            if gone:
+                print(
+                    f"savn: note: {gone} of {n} train scenes have no bake for these audio "
+                    "settings, so every new source is ray-traced (slow while episodes are "
+                    "short): `savn acoustics bake` with this config precomputes them once"
+                )
         cores = self.dist.cores(available_cores())
         set_env_threads(cfg, cores)
         keep_freed_memory()

@@ -200,6 +200,24 @@ fn invalid(path: &Path, why: String) -> SimError {
     )
 }
 
+/// Where the bake of `entry` for these settings lives under `dir`, and whether a file is
+/// there (not opened: a damaged one is reported when an engine opens it).
+pub fn bake_path(
+    entry: &SceneEntry,
+    cfg: &AudioConfig,
+    source_height: f64,
+    dir: &Path,
+) -> Result<(PathBuf, bool)> {
+    cfg.check()?;
+    let sa = SceneAcoustics::new(
+        &entry.scene,
+        super::ear_receivers(&entry.graph, cfg.ear_height),
+    );
+    let path = spec(entry, &sa, cfg, source_height, dir).path;
+    let there = path.is_file();
+    Ok((path, there))
+}
+
 /// One scene's bake, memory-mapped.
 #[derive(Debug)]
 pub struct BakedScene {

@@ -163,7 +163,7 @@ pub fn quantize(e: f32) -> u16 {
     // NaN, zero, negatives; subnormals (< 2^-126) are far below 2^-64.
     let bits = e.to_bits();
     let exp = (bits >> 23) & 0xff;
-    if !(e > 0.0) || exp == 0 {
+    if e.is_nan() || e <= 0.0 || exp == 0 {
         return 0;
     }
     if exp == 0xff {

@@ -477,6 +477,22 @@ impl PyBakeWriter {
     }
 }
 
+/// Where the bake of `scene` for these audio settings and source height lives under `dir`,
+/// and whether it is there: `(path, exists)`.
+#[pyfunction]
+fn bake_path(
+    py: Python<'_>,
+    scene: PyRef<'_, PyScene>,
+    audio_json: &str,
+    source_height: f64,
+    dir: std::path::PathBuf,
+) -> PyResult<(std::path::PathBuf, bool)> {
+    let cfg = audio_config(Some(audio_json)).py_err()?;
+    let entry = scene.inner.clone();
+    py.detach(|| crate::acoustics::bake::bake_path(&entry, &cfg, source_height, &dir))
+        .py_err()
+}
+
 /// An engine's cache counters as a dict.
 pub(crate) fn stats_dict<'py>(py: Python<'py>, e: &Engine) -> PyResult<Bound<'py, PyDict>> {
     let s = e.cache_stats();
@@ -506,5 +522,6 @@ pub(crate) fn register(m: &Bound<PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(acoustics_line_of_sight_itd, m)?)?;
     m.add_class::<PyAudioRenderer>()?;
     m.add_class::<PyBakeWriter>()?;
+    m.add_function(wrap_pyfunction!(bake_path, m)?)?;
     Ok(())
 }
