@@ -7,6 +7,16 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
+
+def default_sigint() -> None:
+    """In a child before exec: SIGINT to its default, so Python installs its KeyboardInterrupt
+    handler even when these tests run in a background job (where a shell starts processes with
+    SIGINT ignored, and a child would inherit that)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 # Small, fast training settings: two single-room train scenes, cheap acoustics, 2 envs x 8
 # steps (tests/test_train.py, tests/test_distributed.py, tests/test_crash_safe.py).
 TINY_TRAIN = {

@@ -432,12 +432,13 @@ def test_bad_input_raises_named_errors():
 def _run_audio_command(argv):
     import argparse
 
+    from savn.cli import GROUPS
     from savn.commands import audio as cmd
 
     parser = argparse.ArgumentParser(prog="savn")
     top = parser.add_subparsers(dest="command")
     groups = {"top": top}
-    for g in ("viz", "bench", "data", "episodes"):
+    for g in GROUPS:
         groups[g] = top.add_parser(g).add_subparsers(dest=f"{g}_command")
     cmd.register(groups)
     args = parser.parse_args(argv)

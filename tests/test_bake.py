@@ -11,6 +11,7 @@ import sys
 import time
 
 import numpy as np
+from conftest import default_sigint
 from savn import bake
 from savn.cli import main
 from savn.envs import make_vector_env
@@ -106,7 +107,12 @@ def test_ctrl_c_during_a_bake_leaves_no_file(tmp_path):
         f"sys.exit(main(['acoustics', 'bake', '--set', 'env.scenes.kinds=[apartment]', "
         f"'--set', 'env.scenes.train=1', '--set', 'env.audio.rays=4000', '--dir', {str(d)!r}]))"
     )
-    p = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [sys.executable, "-c", code],
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=default_sigint,
+    )
     deadline = time.monotonic() + 300
     while not (d.exists() and any(d.iterdir())):  # the temporary file is open
         assert p.poll() is None, p.stderr.read()

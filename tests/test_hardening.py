@@ -13,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import savn
+from conftest import default_sigint
 from savn import _sim, cli, episodes
 from savn.config import load_config
 from savn.envs import SavnVectorEnv
@@ -353,7 +354,11 @@ def test_ctrl_c_interrupts_a_long_core_call(code):
     import sys
 
     p = subprocess.Popen(
-        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [sys.executable, "-c", code],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=default_sigint,
     )
     assert p.stdout.readline().strip() == "go"
     while _cpu_seconds(p.pid) < 1.0:  # well inside the core call (it needs > 40 CPU s)
@@ -401,6 +406,8 @@ def test_ctrl_c_during_a_trace_caches_nothing_partial():
     slow = acoustics.AudioRenderer([room], clips, json.dumps({"rays": 1_000_000}), num_threads=1)
 
     def interrupted_render() -> dict:
+        # Python's own handler, also when pytest runs in a background job (SIGINT ignored).
+        old = signal.signal(signal.SIGINT, signal.default_int_handler)
         timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT))
         timer.start()
         t0 = time.monotonic()
@@ -409,6 +416,7 @@ def test_ctrl_c_during_a_trace_caches_nothing_partial():
                 slow.render(**args)  # ~ 6 min of tracing at one core
         finally:
             timer.cancel()
+            signal.signal(signal.SIGINT, old)
         assert time.monotonic() - t0 < 60
         return slow.cache_stats()
 
