@@ -111,9 +111,9 @@ def baselines(train: dict, val: dict) -> dict:
 def pretrain_extractor(cfg: Config, out_dir, device, progress: bool = True) -> dict:
     from tqdm import tqdm
 
+    from savn.allocator import keep_freed_memory
     from savn.envs import sound_inputs
     from savn.models.unet import UNetExtractor, save_extractor
-    from savn.train import keep_freed_memory
 
     keep_freed_memory()  # every batch's activations reuse the last one's pages
     e = cfg.extractor

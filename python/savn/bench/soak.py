@@ -40,11 +40,17 @@ def rss_split() -> tuple[int, int] | None:
         return None
 
 
-def run(cfg, num_envs: int, steps: int, every: int, seed: int, out: str | None) -> dict:
+def run(
+    cfg, num_envs: int, steps: int, every: int, seed: int, out: str | None, keep_freed=True
+) -> dict:
     """Steps `num_envs` envs with uniformly random actions until `steps` env steps (batch
     steps x num_envs) are done, reporting every `every` env steps. Returns (and writes to
-    `out` as JSON) the reports and the drift of RSS after the first report (warm-up)."""
+    `out` as JSON) the reports and the drift of RSS after the first report (warm-up).
+    `keep_freed`: glibc's allocator set as `savn train` sets it (`keep_freed_memory`)."""
+    from savn.allocator import keep_freed_memory
     from savn.envs import SavnVectorEnv
+
+    kept = keep_freed_memory() if keep_freed else False
 
     env = SavnVectorEnv(cfg, num_envs)
     env.reset(seed=seed)
@@ -108,6 +114,7 @@ def run(cfg, num_envs: int, steps: int, every: int, seed: int, out: str | None) 
     res = {
         "num_envs": num_envs,
         "steps": steps,
+        "keep_freed_memory": kept,
         "every": every,
         "seed": seed,
         "reports": rows,

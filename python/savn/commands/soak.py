@@ -28,13 +28,27 @@ def register(groups) -> None:
     p.add_argument("--every", type=positive_int, default=100_000, help="env steps per report")
     p.add_argument("--seed", type=nonneg_int, default=0, help="env and action seed")
     p.add_argument("--check", action="store_true", help="exit 1 unless flat and within budget")
+    p.add_argument(
+        "--glibc-defaults",
+        action="store_true",
+        help="leave glibc's allocator settings alone (default: those `savn train` sets, "
+        "savn.allocator.keep_freed_memory)",
+    )
     p.set_defaults(func=cmd_soak)
 
 
 def cmd_soak(args) -> int:
     from savn.bench import soak
 
-    res = soak.run(config_from_args(args), args.envs, args.steps, args.every, args.seed, args.out)
+    res = soak.run(
+        config_from_args(args),
+        args.envs,
+        args.steps,
+        args.every,
+        args.seed,
+        args.out,
+        keep_freed=not args.glibc_defaults,
+    )
     if args.check and (res["rss_drift_after_warmup"] > 0.05 or not res["cache_within_budget"]):
         return 1
     return 0
