@@ -20,6 +20,12 @@ fn bank() -> Arc<ClipBank> {
     Arc::new(ClipBank::new(clips, WAVE_LEN, &[0], 1, 16000).unwrap())
 }
 
+fn room(seed: u64) -> Arc<SceneEntry> {
+    let scene = generate(LayoutKind::Room, seed, "bake").unwrap();
+    let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
+    Arc::new(SceneEntry { scene, graph })
+}
+
 fn scratch_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("savn-bake-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -72,9 +78,7 @@ fn bake(entry: &Arc<SceneEntry>, cfg: &AudioConfig, height: f64, dir: &Path) -> 
 
 #[test]
 fn a_bake_serves_exactly_what_the_tracer_computes() {
-    let scene = generate(LayoutKind::Room, 3, "bake").unwrap();
-    let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
-    let entry = Arc::new(SceneEntry { scene, graph });
+    let entry = room(3);
     let dir = scratch_dir("exact");
     let cfg = AudioConfig {
         rays: 60,
@@ -150,9 +154,7 @@ fn a_bake_serves_exactly_what_the_tracer_computes() {
 
 #[test]
 fn an_unfinished_bake_leaves_nothing_behind() {
-    let scene = generate(LayoutKind::Room, 4, "bake").unwrap();
-    let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();
-    let entry = Arc::new(SceneEntry { scene, graph });
+    let entry = room(4);
     let dir = scratch_dir("unfinished");
     let cfg = AudioConfig {
         rays: 20,
