@@ -68,16 +68,17 @@ def _setup(cfg):
     return json.dumps({**audio, "bake_dir": None}), height, audio.get("bake_dir")
 
 
-def missing(cfg, split: str = "train") -> tuple[int, int]:
-    """(scenes of `split` without a bake for `cfg`'s settings, scenes): (0, 0) when the env
-    hears nothing or reads no bake."""
+def missing(cfg, scenes=None, split: str = "train") -> tuple[int, int]:
+    """(scenes without a bake for `cfg`'s settings, scenes): of `scenes` (an env's, so none are
+    generated again) or else of `split`; (0, 0) when the env hears nothing or reads no bake."""
     from savn import _sim
     from savn.config import env_value
 
     audio_json, height, d = _setup(cfg)
     if d is None or not set(env_value(cfg, "sensors")) & set(AUDIO_SENSORS):
         return 0, 0
-    scenes = _sim.scene_set(cfg.env_json(), split)
+    if scenes is None:
+        scenes = _sim.scene_set(cfg.env_json(), split)
     gone = sum(not _sim.bake_path(s, audio_json, height, d)[1] for s in scenes)
     return gone, len(scenes)
 

@@ -242,8 +242,10 @@ def _section(name: str, cls, sec: Any):
 def default_env() -> dict[str, Any]:
     """Every env field with its default, from the Rust core; `audio.bake_dir` is `auto`
     (`savn.bake`: the user's bake folder) where the core's own default reads no bake."""
+    from savn import bake
+
     d = json.loads(_sim.default_config_json())
-    d["audio"]["bake_dir"] = "auto"
+    d["audio"]["bake_dir"] = bake.AUTO
     return d
 
 

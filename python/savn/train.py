@@ -193,13 +193,6 @@ class Trainer:
         if self.dist.is_main:
             for note in notes:
                 print(f"savn: warning: {note}")
-            gone, n = bake.missing(cfg)
-            if gone:
-                print(
-                    f"savn: note: {gone} of {n} train scenes have no bake for these audio "
-                    "settings, so every new source is ray-traced (slow while episodes are "
-                    "short): `savn acoustics bake` with this config precomputes them once"
-                )
         cores = self.dist.cores(available_cores())
         set_env_threads(cfg, cores)
         keep_freed_memory()
@@ -214,6 +207,14 @@ class Trainer:
         from savn.envs import make_vector_env
 
         self.env = make_vector_env(self._rank_env_config(cfg), num_envs=cfg.train.num_envs)
+        if self.dist.is_main:
+            gone, n = bake.missing(cfg, self.env.scenes())
+            if gone:
+                print(
+                    f"savn: note: {gone} of {n} train scenes have no bake for these audio "
+                    "settings, so every new source is ray-traced (slow while episodes are "
+                    "short): `savn acoustics bake` with this config precomputes them once"
+                )
         self.num_envs = self.env.num_envs
         self.shapes = obs_shapes(self.env)
         self.agent = build_agent(

@@ -121,16 +121,20 @@ fn a_bake_serves_exactly_what_the_tracer_computes() {
     // A damaged bake is an error that names the file.
     let data = std::fs::read(&path).unwrap();
     std::fs::write(&path, &data[..data.len() - 2]).unwrap();
-    let engine = Engine::new(&cfg, vec![entry.clone()], bank()).unwrap();
-    let err = engine
-        .rir(&RirRequest {
-            scene: 0,
-            source: Source::on_node(&entry.graph, 0, 1.5, 0, 0).position,
-            receiver_node: 1,
-            heading: 0,
-        })
-        .unwrap_err()
-        .to_string();
+    // The error of a fresh engine's first trace from the bake.
+    let first_error = || {
+        Engine::new(&cfg, vec![entry.clone()], bank())
+            .unwrap()
+            .rir(&RirRequest {
+                scene: 0,
+                source: Source::on_node(&entry.graph, 0, 1.5, 0, 0).position,
+                receiver_node: 1,
+                heading: 0,
+            })
+            .unwrap_err()
+            .to_string()
+    };
+    let err = first_error();
     assert!(
         err.contains(&*path.to_string_lossy()) && err.contains("truncated"),
         "{err}"
@@ -138,16 +142,7 @@ fn a_bake_serves_exactly_what_the_tracer_computes() {
     let mut other = data.clone();
     other[60] ^= 1;
     std::fs::write(&path, &other).unwrap();
-    let err = Engine::new(&cfg, vec![entry.clone()], bank())
-        .unwrap()
-        .rir(&RirRequest {
-            scene: 0,
-            source: Source::on_node(&entry.graph, 0, 1.5, 0, 0).position,
-            receiver_node: 1,
-            heading: 0,
-        })
-        .unwrap_err()
-        .to_string();
+    let err = first_error();
     assert!(err.contains("does not match"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

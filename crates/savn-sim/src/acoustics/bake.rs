@@ -126,24 +126,33 @@ struct Spec {
     header: Header,
 }
 
-fn spec(
+/// The key of everything a bake depends on but the scene and settings: crate version,
+/// format and the engine's source, hashed once per process.
+fn engine_key() -> &'static KeyHasher {
+    static KEY: std::sync::OnceLock<KeyHasher> = std::sync::OnceLock::new();
+    KEY.get_or_init(|| {
+        let mut h = KeyHasher::new();
+        h.bytes(env!("CARGO_PKG_VERSION").as_bytes());
+        h.word(u64::from(FORMAT));
+        for s in ENGINE_SOURCES {
+            h.bytes(s.as_bytes());
+        }
+        h
+    })
+}
+
+/// The path and key of the bake of `entry` with these receivers, settings and source height.
+fn bake_file(
     entry: &SceneEntry,
-    sa: &SceneAcoustics,
+    receivers: &[P3],
     cfg: &AudioConfig,
     source_height: f64,
     dir: &Path,
-) -> Spec {
-    let p = TraceParams::from_config(cfg, TRANSMIT_SPLIT);
-    let map = sa.receiver_map(p.radius);
-    let mut h = KeyHasher::new();
-    h.bytes(env!("CARGO_PKG_VERSION").as_bytes());
-    h.word(u64::from(FORMAT));
-    for s in ENGINE_SOURCES {
-        h.bytes(s.as_bytes());
-    }
+) -> (PathBuf, [u64; 2]) {
+    let mut h = KeyHasher(engine_key().0);
     h.bytes(entry.scene.to_json().as_bytes());
-    h.word(sa.receivers.len() as u64);
-    for r in &sa.receivers {
+    h.word(receivers.len() as u64);
+    for r in receivers {
         for v in r {
             h.word(v.to_bits());
         }
@@ -175,12 +184,25 @@ fn spec(
             }
         })
         .collect();
+    let path = dir.join(format!("{name}-{:016x}{:016x}.{SUFFIX}", key[0], key[1]));
+    (path, key)
+}
+
+fn spec(
+    entry: &SceneEntry,
+    sa: &SceneAcoustics,
+    cfg: &AudioConfig,
+    source_height: f64,
+    dir: &Path,
+) -> Spec {
+    let p = TraceParams::from_config(cfg, TRANSMIT_SPLIT);
+    let (path, key) = bake_file(entry, &sa.receivers, cfg, source_height, dir);
     Spec {
-        path: dir.join(format!("{name}-{:016x}{:016x}.{SUFFIX}", key[0], key[1])),
+        path,
         header: Header {
-            bins: (p.max_time / p.bin_s).ceil() as u32,
+            bins: p.bins() as u32,
             bands: NUM_BANDS as u32,
-            rows: map.rows() as u32,
+            rows: sa.receiver_map(p.radius).rows() as u32,
             sources: entry.graph.num_nodes() as u32,
             receivers: sa.receivers.len() as u32,
             bin_s: p.bin_s,
@@ -209,11 +231,8 @@ pub fn bake_path(
     dir: &Path,
 ) -> Result<(PathBuf, bool)> {
     cfg.check()?;
-    let sa = SceneAcoustics::new(
-        &entry.scene,
-        super::ear_receivers(&entry.graph, cfg.ear_height),
-    );
-    let path = spec(entry, &sa, cfg, source_height, dir).path;
+    let receivers = super::ear_receivers(&entry.graph, cfg.ear_height);
+    let (path, _) = bake_file(entry, &receivers, cfg, source_height, dir);
     let there = path.is_file();
     Ok((path, there))
 }
@@ -239,7 +258,10 @@ impl BakedScene {
         source_height: f64,
         dir: &Path,
     ) -> Result<Option<BakedScene>> {
-        let s = spec(entry, sa, cfg, source_height, dir);
+        Self::open_spec(entry, &spec(entry, sa, cfg, source_height, dir))
+    }
+
+    fn open_spec(entry: &SceneEntry, s: &Spec) -> Result<Option<BakedScene>> {
         let file = match File::open(&s.path) {
             Ok(f) => f,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
@@ -283,10 +305,10 @@ impl BakedScene {
             .map(|(i, p)| ([p[0].to_bits(), p[1].to_bits()], i as u32))
             .collect();
         Ok(Some(BakedScene {
-            path: s.path,
+            path: s.path.clone(),
             map,
             per_source: s.header.per_source(),
-            source_height,
+            source_height: s.header.source_height,
             node_of,
         }))
     }
@@ -363,7 +385,7 @@ impl BakeWriter {
             }
         }
         let s = spec(&entry, &sa, cfg, source_height, dir);
-        let existed = BakedScene::open(&entry, &sa, cfg, source_height, dir)?.is_some();
+        let existed = BakedScene::open_spec(&entry, &s)?.is_some();
         static WRITERS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
         let n = WRITERS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let tmp = s

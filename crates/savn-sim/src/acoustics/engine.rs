@@ -102,10 +102,20 @@ impl SourceTrace {
     /// Image sources, edge paths and the ray-traced tail of `source`; `Err(Interrupted)` when
     /// Ctrl-C arrives during the trace.
     pub fn new(sa: &SceneAcoustics, cfg: &AudioConfig, source: P3) -> Result<SourceTrace> {
+        let hist = sa.trace(source, &TraceParams::from_config(cfg, TRANSMIT_SPLIT))?;
+        Self::with_histograms(sa, cfg, source, hist)
+    }
+
+    /// The image sources and edge paths of `source` beside its late-energy histograms.
+    fn with_histograms(
+        sa: &SceneAcoustics,
+        cfg: &AudioConfig,
+        source: P3,
+        hist: Histograms,
+    ) -> Result<SourceTrace> {
         let max_dist = SPEED_OF_SOUND * cfg.rir_seconds;
         let tree = ImageTree::new(&sa.geom, &sa.vis, source, cfg.ism_order, max_dist)?;
         let edges = EdgePaths::new(&sa.geom, source, cfg.ear_height);
-        let hist = sa.trace(source, &TraceParams::from_config(cfg, TRANSMIT_SPLIT))?;
         Ok(SourceTrace { tree, edges, hist })
     }
 
@@ -118,13 +128,9 @@ impl SourceTrace {
         store: Arc<BakedScene>,
         index: usize,
     ) -> Result<SourceTrace> {
-        let max_dist = SPEED_OF_SOUND * cfg.rir_seconds;
-        let tree = ImageTree::new(&sa.geom, &sa.vis, source, cfg.ism_order, max_dist)?;
-        let edges = EdgePaths::new(&sa.geom, source, cfg.ear_height);
         let p = TraceParams::from_config(cfg, TRANSMIT_SPLIT);
-        let bins = (p.max_time / p.bin_s).ceil() as usize;
-        let hist = Histograms::baked(bins, p.bin_s, sa.receiver_map(p.radius), store, index);
-        Ok(SourceTrace { tree, edges, hist })
+        let hist = Histograms::baked(p.bins(), p.bin_s, sa.receiver_map(p.radius), store, index);
+        Self::with_histograms(sa, cfg, source, hist)
     }
 
     fn bytes(&self) -> u64 {

@@ -84,6 +84,11 @@ pub struct TraceParams {
 }
 
 impl TraceParams {
+    /// Histogram bins of a trace: `max_time / bin_s`, rounded up.
+    pub fn bins(&self) -> usize {
+        (self.max_time / self.bin_s).ceil() as usize
+    }
+
     /// The tracer settings of an audio config (energy recorded past its image-source order),
     /// with `transmit_split` ([`TRANSMIT_SPLIT`] in the engine).
     pub fn from_config(cfg: &super::AudioConfig, transmit_split: f64) -> TraceParams {
@@ -698,7 +703,7 @@ pub fn trace_in(
         map.row_of_cell.len(),
         "map built over other cells"
     );
-    let bins = (p.max_time / p.bin_s).ceil() as usize;
+    let bins = p.bins();
     let row = &map.row_of_cell;
     let rows = map.rows;
     if p.rays == 0 || rows == 0 {
