@@ -29,9 +29,9 @@ use crate::resources::SceneEntry;
 use crate::scene::NUM_BANDS;
 use crate::util::splitmix;
 
-use super::engine::SceneAcoustics;
 use super::paths::P3;
 use super::raytrace::{Histograms, TraceParams, TRANSMIT_SPLIT};
+use super::scene_acoustics::SceneAcoustics;
 use super::AudioConfig;
 
 const MAGIC: &[u8; 8] = b"SAVNBAKE";
@@ -44,7 +44,7 @@ pub const SUFFIX: &str = "savnbake";
 const ENGINE_SOURCES: [&str; 8] = [
     include_str!("raytrace.rs"),
     include_str!("paths.rs"),
-    include_str!("engine.rs"),
+    include_str!("scene_acoustics.rs"),
     include_str!("mod.rs"),
     include_str!("bake.rs"),
     include_str!("../scene/materials.rs"),

@@ -12,6 +12,7 @@
 //! - [`binaural`]: Woodworth ITD and Brown & Duda (1998) head shadow per discrete arrival, a
 //!   fractional-delay per-band kernel, and the diffuse tail as band noise decorrelated between ears;
 //! - [`cache`]: an LRU under a byte budget for per-source traces and per-pose RIR spectra;
+//! - [`scene_acoustics`]: the geometry, receivers and tracer cells of one scene;
 //! - [`engine`]: the [`Engine`] an owner builds over its scenes and bank: cached traces,
 //!   RIRs and per-step audio (the `audio`, `audio_target`, `waveform` sensors render through it).
 //!
@@ -29,6 +30,7 @@ pub mod engine;
 pub mod ism;
 pub mod paths;
 pub mod raytrace;
+pub mod scene_acoustics;
 
 use serde::{Deserialize, Serialize};
 
