@@ -378,7 +378,7 @@ def test_renderer_is_deterministic_across_threads_and_respects_budget():
     assert st["peak_bytes"] <= st["budget_bytes"] == 3_000_000
     assert st["hits"] > 0
     # What fills the budget, per kind of value: the kinds add up to the totals.
-    kinds = ("trace", "pair", "rir_spectrum", "clip_spectrum")
+    kinds = ("trace", "pair", "rir_spectrum", "clip_spectrum", "observation")
     assert sum(st[f"{k}_entries"] for k in kinds) == st["entries"]
     assert sum(st[f"{k}_bytes"] for k in kinds) == st["used_bytes"]
     assert st["rir_spectrum_entries"] > 0 and st["clip_spectrum_entries"] > 0

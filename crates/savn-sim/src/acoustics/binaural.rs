@@ -442,47 +442,64 @@ impl TailNoise {
             .iter()
             .map(|&e| (f64::from(e).max(0.0) / spb).sqrt())
             .collect();
-        let mut env = vec![0f64; len];
+        let mut env = vec![0f32; len];
         for b in 0..NUM_BANDS {
             if (0..bins).all(|i| amp[i * NUM_BANDS + b] == 0.0) {
                 continue;
             }
-            // Before the first bin centre the envelope holds; after the last it ends.
-            let at = |j: i64| -> f64 {
-                if j < 0 {
-                    amp[b]
-                } else if j as usize >= bins {
-                    0.0
-                } else {
-                    amp[j as usize * NUM_BANDS + b]
-                }
-            };
-            // Linear interpolation between bin centres, the bin index advancing with n.
-            let mut i = (-0.5f64).floor() as i64;
-            let (mut a0, mut a1) = (at(i), at(i + 1));
-            for (n, e) in env.iter_mut().enumerate() {
-                let x = n as f64 / spb - 0.5;
-                while x >= (i + 1) as f64 {
-                    i += 1;
-                    a0 = a1;
-                    a1 = at(i + 1);
-                }
-                let f = x - i as f64;
-                *e = a0 * (1.0 - f) + a1 * f;
-            }
+            band_envelope(&amp, b, bins, spb, &mut env);
             for (&ear, o) in ears.iter().zip(outs.iter_mut()) {
                 let noise = self.band(ear, b);
                 let n0 = offset % self.len;
                 let first = (self.len - n0).min(o.len());
                 let (head, tail) = o.split_at_mut(first);
                 for ((o, &e), &v) in head.iter_mut().zip(&env).zip(&noise[n0..]) {
-                    *o += (e * f64::from(v)) as f32;
+                    *o += e * v;
                 }
                 // Wrapped part (only when the offset runs past the end of the noise).
                 for (k, o) in tail.iter_mut().enumerate() {
-                    *o += (env[first + k] * f64::from(noise[k % self.len])) as f32;
+                    *o += env[first + k] * noise[k % self.len];
                 }
             }
+        }
+    }
+}
+
+/// The amplitude envelope of band `b` of `amp` (bins x bands, per bin centre) at every sample
+/// of `env`: linear between bin centres (centre of bin i at sample (i + 0.5) spb), held before
+/// the first centre, ramping to zero over the half bin past the last. Computed per segment
+/// between two centres (a start value and a step), in f32 like the samples it scales.
+fn band_envelope(amp: &[f64], b: usize, bins: usize, spb: f64, env: &mut [f32]) {
+    let at = |j: i64| -> f64 {
+        if j < 0 {
+            amp[b]
+        } else if j as usize >= bins {
+            0.0
+        } else {
+            amp[j as usize * NUM_BANDS + b]
+        }
+    };
+    let len = env.len();
+    let mut n = 0usize;
+    let mut i = -1i64;
+    while n < len {
+        // Segment i: samples with x = n / spb - 0.5 in [i, i + 1).
+        let end = (((i + 1) as f64 + 0.5) * spb).ceil().max(0.0) as usize;
+        let end = end.min(len);
+        let (a0, a1) = (at(i), at(i + 1));
+        if n < end {
+            let slope = ((a1 - a0) / spb) as f32;
+            let x0 = n as f64 / spb - 0.5 - i as f64;
+            let start = (a0 + (a1 - a0) * x0) as f32;
+            for (k, e) in env[n..end].iter_mut().enumerate() {
+                *e = start + slope * k as f32;
+            }
+            n = end;
+        }
+        i += 1;
+        if i as usize > bins + 1 && n < len {
+            env[n..].fill(0.0);
+            break;
         }
     }
 }
@@ -523,6 +540,42 @@ fn fade_window(n: usize, frac: f64) -> Arc<[f32]> {
 
 #[cfg(test)]
 mod tests {
+
+    /// The segment-wise envelope equals linear interpolation between bin centres sample by
+    /// sample (held before the first centre, zero half a bin past the last), for bins of a
+    /// non-integer number of samples too.
+    #[test]
+    fn band_envelope_interpolates_between_bin_centres() {
+        for spb in [128.0, 100.3, 7.5] {
+            let bins = 9;
+            let amp: Vec<f64> = (0..bins * NUM_BANDS)
+                .map(|k| ((k * 7919) % 97) as f64 / 10.0)
+                .collect();
+            let len = (bins as f64 * spb) as usize + 40;
+            let mut env = vec![f32::NAN; len];
+            for b in [0, 3, NUM_BANDS - 1] {
+                band_envelope(&amp, b, bins, spb, &mut env);
+                for (n, &e) in env.iter().enumerate() {
+                    let x = n as f64 / spb - 0.5;
+                    let at = |j: f64| -> f64 {
+                        if j < 0.0 {
+                            amp[b]
+                        } else if j as usize >= bins {
+                            0.0
+                        } else {
+                            amp[j as usize * NUM_BANDS + b]
+                        }
+                    };
+                    let i = x.floor();
+                    let want = at(i) * (1.0 - (x - i)) + at(i + 1.0) * (x - i);
+                    assert!(
+                        (f64::from(e) - want).abs() <= 1e-5 * (1.0 + want.abs()),
+                        "spb {spb} band {b} sample {n}: {e} vs {want}"
+                    );
+                }
+            }
+        }
+    }
     use super::*;
 
     #[test]

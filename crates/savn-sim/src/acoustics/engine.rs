@@ -247,8 +247,14 @@ pub fn energy_field(entry: &SceneEntry, cfg: &AudioConfig, source: P3) -> Result
 
 /// The kinds of value the RIR cache keeps: per-source traces (image sources, edge paths,
 /// late-energy histograms), per (source, receiver) arrivals and tails, per (source, receiver,
-/// heading) RIR spectra, per clip spectra.
-pub const CACHE_KINDS: [&str; 4] = ["trace", "pair", "rir_spectrum", "clip_spectrum"];
+/// heading) RIR spectra, per clip spectra, per pose rendered observations.
+pub const CACHE_KINDS: [&str; 5] = [
+    "trace",
+    "pair",
+    "rir_spectrum",
+    "clip_spectrum",
+    "observation",
+];
 
 #[derive(Clone, Debug, PartialEq, Eq, Hash)]
 enum Key {
@@ -268,6 +274,15 @@ enum Key {
         heading: u8,
     },
     Clip(u32),
+    /// A rendered observation: the sources it mixes (position bits, clip), the pose and the
+    /// output ([`AudioOutput::code`]).
+    Observation {
+        scene: usize,
+        rcv: u32,
+        heading: u8,
+        output: u8,
+        sources: Vec<([u64; 3], u32)>,
+    },
 }
 
 /// What the engine keeps per (source, receiver): everything of a RIR but the heading.
@@ -281,6 +296,7 @@ enum Value {
     Trace(SourceTrace),
     Arrivals(Pair),
     Spectrum(Vec<Complex32>),
+    Observation(Vec<f32>),
 }
 
 /// Which sources a step's audio contains.
@@ -309,6 +325,14 @@ impl AudioOutput {
             "audio_target" => Some(AudioOutput::Spectrogram(Mixture::Target)),
             "waveform" => Some(AudioOutput::Waveform),
             _ => None,
+        }
+    }
+    /// A small id per output (cache keys).
+    fn code(self) -> u8 {
+        match self {
+            AudioOutput::Spectrogram(Mixture::All) => 0,
+            AudioOutput::Spectrogram(Mixture::Target) => 1,
+            AudioOutput::Waveform => 2,
         }
     }
     /// Floats per rendering: `2 * 65 * 26` or `2 * 16000`.
@@ -462,6 +486,7 @@ impl Engine {
             Key::Arrivals { .. } => 1,
             Key::Spectrum { .. } => 2,
             Key::Clip(_) => 3,
+            Key::Observation { .. } => 4,
         })
     }
 
@@ -644,19 +669,7 @@ impl Engine {
         s: &mut DspScratch,
         wave: &mut [f32],
     ) -> Result<()> {
-        let chosen: &[Source] = match mixture {
-            Mixture::All => l.sources,
-            Mixture::Target => l.sources.get(l.target..l.target + 1).ok_or_else(|| {
-                SimError::argument(
-                    "target",
-                    format!(
-                        "expected a source index < {}, got {}",
-                        l.sources.len(),
-                        l.target
-                    ),
-                )
-            })?,
-        };
+        let chosen = chosen(l, mixture)?;
         let mut spectra = Vec::with_capacity(chosen.len());
         for src in chosen {
             let req = RirRequest {
@@ -677,7 +690,8 @@ impl Engine {
         mix_spectra(&self.plans, &pairs, 2, s, wave)
     }
 
-    /// What the listener hears, as `output` asks, into `out` (`output.floats()` floats).
+    /// What the listener hears, as `output` asks, into `out` (`output.floats()` floats);
+    /// from the cache when this pose was rendered before (`audio.cache_observations`).
     pub fn render(
         &self,
         l: &Listener<'_>,
@@ -692,6 +706,39 @@ impl Engine {
                 output.floats()
             )));
         }
+        if !self.cfg.cache_observations {
+            return self.render_uncached(l, output, s, out);
+        }
+        let key = Key::Observation {
+            scene: l.scene,
+            rcv: l.node,
+            heading: l.heading % 4,
+            output: output.code(),
+            sources: chosen(l, output_mixture(output))?
+                .iter()
+                .map(|src| (bits(src.position), src.clip_id))
+                .collect(),
+        };
+        let v = self.cache.get_or_try_insert::<SimError>(&key, || {
+            let mut obs = vec![0f32; output.floats()];
+            self.render_uncached(l, output, s, &mut obs)?;
+            let b = (obs.len() * 4 + 64 + 32 * l.sources.len()) as u64;
+            Ok((Value::Observation(obs), b))
+        })?;
+        let Value::Observation(obs) = &*v else {
+            return Err(SimError::Internal("cache: unexpected value kind".into()));
+        };
+        out.copy_from_slice(obs);
+        Ok(())
+    }
+
+    fn render_uncached(
+        &self,
+        l: &Listener<'_>,
+        output: AudioOutput,
+        s: &mut AudioScratch,
+        out: &mut [f32],
+    ) -> Result<()> {
         match output {
             AudioOutput::Waveform => self.waveform(l, Mixture::All, &mut s.dsp, out),
             AudioOutput::Spectrogram(m) => {
@@ -755,6 +802,31 @@ impl Engine {
                     self.render(&l, output, s, o)
                 },
             )
+    }
+}
+
+/// Which sources of `l` a mixture holds.
+fn chosen<'a>(l: &Listener<'a>, mixture: Mixture) -> Result<&'a [Source]> {
+    match mixture {
+        Mixture::All => Ok(l.sources),
+        Mixture::Target => l.sources.get(l.target..l.target + 1).ok_or_else(|| {
+            SimError::argument(
+                "target",
+                format!(
+                    "expected a source index < {}, got {}",
+                    l.sources.len(),
+                    l.target
+                ),
+            )
+        }),
+    }
+}
+
+/// The mixture an output renders (a waveform holds every source).
+fn output_mixture(output: AudioOutput) -> Mixture {
+    match output {
+        AudioOutput::Spectrogram(m) => m,
+        AudioOutput::Waveform => Mixture::All,
     }
 }
 

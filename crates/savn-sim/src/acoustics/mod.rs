@@ -83,6 +83,11 @@ pub struct AudioConfig {
     /// bake there for these settings reads its histograms from it instead of tracing. None:
     /// every source is traced.
     pub bake_dir: Option<std::path::PathBuf>,
+    /// Keep each rendered observation (spectrogram or waveform) in the cache, keyed by
+    /// everything it is a function of (scene, the sources' positions and clips, node,
+    /// heading, sensor): a pose met again in an episode costs a copy. False renders every
+    /// step (what `savn bench audio` times).
+    pub cache_observations: bool,
 }
 
 impl Default for AudioConfig {
@@ -101,6 +106,7 @@ impl Default for AudioConfig {
             cache_bytes: 1 << 30,
             seed: 0,
             bake_dir: None,
+            cache_observations: true,
         }
     }
 }
