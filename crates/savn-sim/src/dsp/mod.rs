@@ -208,9 +208,10 @@ impl Plans {
             s.padded[half + n + i] = wave[n - 2 - i];
         }
         s.padded[half..half + n].copy_from_slice(wave);
-        // Pool while framing: acc[i][j] sums |X_k(t)| over k in 4i..4i+4, t in 4j..4j+4.
-        s.mag.fill(0.0);
+        // Pool while framing: mag[i][j] sums |X_k(t)| over k in 4i..4i+4, t in 4j..4j+4,
+        // gathered per block of frames in `pooled` (contiguous) and stored once per block.
         let mut row = [0f32; N_BINS];
+        let mut pooled = [0f32; SPEC_F];
         for t in 0..N_FRAMES {
             let src = &s.padded[t * HOP..t * HOP + N_FFT];
             for ((f, &x), &w) in s.frame.iter_mut().zip(src).zip(&self.window) {
@@ -222,9 +223,15 @@ impl Plans {
             for (m, c) in row.iter_mut().zip(s.frame_spec.iter()) {
                 *m = (c.re * c.re + c.im * c.im).sqrt();
             }
-            let j = t / POOL;
-            for (i, chunk) in row.chunks(POOL).enumerate() {
-                s.mag[i * SPEC_T + j] += chunk.iter().sum::<f32>();
+            for (p, chunk) in pooled.iter_mut().zip(row.chunks(POOL)) {
+                *p += chunk.iter().sum::<f32>();
+            }
+            if t % POOL == POOL - 1 || t + 1 == N_FRAMES {
+                let j = t / POOL;
+                for (i, p) in pooled.iter_mut().enumerate() {
+                    s.mag[i * SPEC_T + j] = *p;
+                    *p = 0.0;
+                }
             }
         }
         let norm = 1.0 / (POOL * POOL) as f32;
