@@ -115,6 +115,11 @@ def _numpy_reference(renderer, batch, clips, m: int) -> tuple[np.ndarray, float]
     return ref, m / (time.perf_counter() - t0)
 
 
+# The per-step rows time the mixing, inverse FFTs and spectrograms of poses met before, so the
+# rendered observations are not kept (`audio.cache_observations`).
+RENDER_EVERY_STEP = json.dumps({"cache_observations": False})
+
+
 def numpy_reference_steps_per_s(n_src: int, m: int) -> float:
     """Poses per second of the numpy/scipy reference of one step's audio (`savn bench env`)."""
     sc, clips, batch = _steps_setup(m, n_src)
@@ -125,7 +130,7 @@ def _bench_steps(args, results) -> None:
     n = args.poses
     for n_src in (2, 3):
         sc, clips, batch = _steps_setup(n, n_src)
-        renderer = acoustics.AudioRenderer([sc], clips, num_threads=1)
+        renderer = acoustics.AudioRenderer([sc], clips, RENDER_EVERY_STEP, num_threads=1)
         t0 = time.perf_counter()
         first = renderer.render(**batch)
         warm = time.perf_counter() - t0
@@ -136,7 +141,7 @@ def _bench_steps(args, results) -> None:
             }
         )
         for threads in (1, 2):
-            r = acoustics.AudioRenderer([sc], clips, num_threads=threads)
+            r = acoustics.AudioRenderer([sc], clips, RENDER_EVERY_STEP, num_threads=threads)
             r.render(**batch)  # fill the cache
             t0 = time.perf_counter()
             for _ in range(args.iters):
