@@ -123,6 +123,22 @@ def test_resume_after_update_two_matches_an_uninterrupted_run(tmp_path):
             assert r3[k] == v, (k, r3[k], v)
 
 
+def test_initial_weights_do_not_depend_on_torch_threads(tmp_path):
+    """A seed gives the same initial weights whatever torch's thread count was when the trainer
+    was built (orthogonal init's QR rounds differently on two threads than on one)."""
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        a = trainer(tmp_path, "a").agent.state_dict()
+        torch.set_num_threads(1)
+        b = trainer(tmp_path, "b").agent.state_dict()
+    finally:
+        torch.set_num_threads(threads)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
 def test_new_run_refuses_a_used_run_directory(tmp_path):
     t = trainer(tmp_path)
     t.train_update()
