@@ -125,3 +125,24 @@ def test_ctrl_c_during_a_bake_leaves_no_file(tmp_path):
     assert rc == 130, err[-2000:]
     assert "interrupted" in err
     assert list(d.iterdir()) == [], "a partial bake was left"
+
+
+def test_prune_removes_only_the_other_bakes_of_the_same_scenes(tmp_path, capsys):
+    d = tmp_path / "bake"
+    sets = [a for o in TINY for a in ("--set", o)]
+    base = ["acoustics", "bake", *sets, "--dir", str(d), "--no-progress"]
+    # A bake of other settings (what an older savn or another config leaves) and a file of
+    # another scene with the same suffix.
+    assert main([*base, "--set", "env.audio.rays=41"]) == 0
+    (old,) = d.iterdir()
+    other = d / "another-scene-00000000000000000000000000000000.savnbake"
+    other.write_bytes(b"not ours")
+    assert main([*base, "--prune"]) == 0
+    out = capsys.readouterr().out
+    assert "pruned 1 stale bakes" in out, out
+    names = sorted(p.name for p in d.iterdir())
+    assert old.name not in names and other.name in names and len(names) == 2
+    # Nothing left to prune; the kept bake is still found.
+    assert main([*base, "--prune"]) == 0
+    assert "(0 baked now)" in capsys.readouterr().out
+    assert sorted(p.name for p in d.iterdir()) == names

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -143,3 +144,25 @@ def bake(cfg, splits=("train",), out: str | Path | None = None, progress: bool =
         finally:
             bar.close()
     return results
+
+
+_KEY = re.compile(r"^(?P<name>.+)-[0-9a-f]{32}\.savnbake$")
+
+
+def stale(done: list[SceneBake]) -> list[Path]:
+    """Bakes in the folders of `done` for the same scenes (file names with the same scene part)
+    under another key (older code or other audio settings): what `savn acoustics bake
+    --prune` removes."""
+    keep = {Path(d.path).resolve() for d in done}
+    names: dict[Path, set[str]] = {}
+    for d in done:
+        m = _KEY.match(Path(d.path).name)
+        if m:
+            names.setdefault(Path(d.path).parent, set()).add(m["name"])
+    out = []
+    for folder, mine in names.items():
+        for f in sorted(folder.glob("*.savnbake")):
+            m = _KEY.match(f.name)
+            if m and m["name"] in mine and f.resolve() not in keep:
+                out.append(f)
+    return out

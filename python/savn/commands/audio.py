@@ -76,6 +76,12 @@ def register(groups) -> None:
     p.add_argument("--dir", default=None, help="bake folder (default: env.audio.bake_dir)")
     p.add_argument("--json", default=None, help="write the per-scene report here")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--prune",
+        action="store_true",
+        help="then delete this folder's other bakes of the same scenes (left by older savn "
+        "versions or other audio settings; a bake is never found by other code or settings)",
+    )
     p.set_defaults(func=cmd_bake)
 
 
@@ -153,6 +159,13 @@ def cmd_bake(args) -> int:
         f"{len(done)} scenes ({len(new)} baked now) in {wall:.1f} s, "
         f"{size / 2**30:.2f} GiB under {Path(done[0].path).parent if done else args.dir}"
     )
+    if args.prune:
+        old = bake.stale(done)
+        freed = 0
+        for f in old:
+            freed += f.stat().st_size
+            f.unlink()
+        print(f"pruned {len(old)} stale bakes of these scenes, {freed / 2**30:.2f} GiB")
     if args.json:
         scenes = [dataclasses.asdict(d) for d in done]
         write_json(args.json, {"splits": args.splits, "seconds": wall, "scenes": scenes})
