@@ -296,7 +296,53 @@ enum Value {
     Trace(SourceTrace),
     Arrivals(Pair),
     Spectrum(Vec<Complex32>),
+    RirSpectrum(Pooled),
     Observation(Vec<f32>),
+}
+
+/// RIR spectrum buffers (all the same length) the cache let go, kept for the next spectra:
+/// a cache that churns through 256 KiB spectra beside 13.5 KB observations otherwise splits
+/// the freed spectra for the small values and grows the heap for the next spectra (anonymous
+/// RSS rose 9 % in the first minutes of `savn bench soak` before the pool, and stayed flat
+/// without the observations). At most [`POOL_CAP`] buffers wait here, outside the budget.
+#[derive(Debug, Default)]
+struct BufferPool {
+    free: std::sync::Mutex<Vec<Vec<Complex32>>>,
+}
+
+const POOL_CAP: usize = 64;
+
+impl BufferPool {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Vec<Vec<Complex32>>> {
+        self.free.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// A buffer of `len` values (junk: the caller overwrites every one).
+    fn take(&self, len: usize) -> Vec<Complex32> {
+        match self.lock().pop() {
+            Some(v) if v.len() == len => v,
+            _ => vec![Complex32::new(0.0, 0.0); len],
+        }
+    }
+
+    fn put(&self, v: Vec<Complex32>) {
+        let mut free = self.lock();
+        if free.len() < POOL_CAP {
+            free.push(v);
+        }
+    }
+}
+
+/// A spectrum whose buffer goes back to its pool when the last reference goes.
+struct Pooled {
+    v: Vec<Complex32>,
+    pool: Arc<BufferPool>,
+}
+
+impl Drop for Pooled {
+    fn drop(&mut self) {
+        self.pool.put(std::mem::take(&mut self.v));
+    }
 }
 
 /// Which sources a step's audio contains.
@@ -400,6 +446,7 @@ pub struct Engine {
     /// Per scene, the bakes opened so far.
     bakes: Vec<std::sync::Mutex<OpenBakes>>,
     baked_traces: std::sync::atomic::AtomicU64,
+    pool: Arc<BufferPool>,
 }
 
 impl std::fmt::Debug for Engine {
@@ -440,6 +487,7 @@ impl Engine {
             scenes: scenes.iter().map(|_| OnceLock::new()).collect(),
             bakes: scenes.iter().map(|_| Default::default()).collect(),
             baked_traces: Default::default(),
+            pool: Default::default(),
             entries: scenes,
             cache: LruCache::new(cfg.cache_bytes),
             bank,
@@ -634,13 +682,16 @@ impl Engine {
         self.cache.get_or_try_insert::<SimError>(&key, || {
             let rir = self.rir(req)?;
             let nb = self.plans.num_bins();
-            let mut spec = vec![Complex32::new(0.0, 0.0); 2 * nb];
+            let mut spec = Pooled {
+                v: self.pool.take(2 * nb),
+                pool: self.pool.clone(),
+            };
             for (ear, r) in rir.iter().enumerate() {
                 self.plans
-                    .spectrum(r, &mut spec[ear * nb..(ear + 1) * nb], s)?;
+                    .spectrum(r, &mut spec.v[ear * nb..(ear + 1) * nb], s)?;
             }
-            let b = (spec.len() * 8) as u64;
-            Ok((Value::Spectrum(spec), b))
+            let b = (spec.v.len() * 8) as u64;
+            Ok((Value::RirSpectrum(spec), b))
         })
     }
 
@@ -683,7 +734,7 @@ impl Engine {
         let pairs = spectra
             .iter()
             .map(|(c, r)| match (&**c, &**r) {
-                (Value::Spectrum(c), Value::Spectrum(r)) => Ok((c.as_slice(), r.as_slice())),
+                (Value::Spectrum(c), Value::RirSpectrum(r)) => Ok((c.as_slice(), r.v.as_slice())),
                 _ => Err(SimError::Internal("cache: unexpected value kind".into())),
             })
             .collect::<Result<Vec<_>>>()?;
