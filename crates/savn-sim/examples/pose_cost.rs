@@ -79,7 +79,9 @@ fn main() {
             spectra.push(spec);
         }
     }
-    let clip: Vec<f32> = (0..WAVE_LEN).map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.01).collect();
+    let clip: Vec<f32> = (0..WAVE_LEN)
+        .map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.01)
+        .collect();
     let mut clip_spec = vec![Complex32::new(0.0, 0.0); nb];
     plans.spectrum(&clip, &mut clip_spec, &mut s).expect("fft");
     let steps = 200;
@@ -102,7 +104,9 @@ fn main() {
         mix_ms += ms(t);
         let t = Instant::now();
         for (ear, o) in wave.chunks_mut(WAVE_LEN).enumerate() {
-            plans.inverse_scaled(ear, o, 1.0 / 3.0, &mut s).expect("ifft");
+            plans
+                .inverse_scaled(ear, o, 1.0 / 3.0, &mut s)
+                .expect("ifft");
         }
         inv_ms += ms(t);
         let t = Instant::now();

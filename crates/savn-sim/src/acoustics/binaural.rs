@@ -465,20 +465,24 @@ impl TailNoise {
     }
 }
 
+/// Amplitude of band `b` at bin centre `j` of `amp` (bins x bands): the first bin's before
+/// the first centre, zero past the last.
+fn bin_amplitude(amp: &[f64], b: usize, bins: usize, j: i64) -> f64 {
+    if j < 0 {
+        amp[b]
+    } else if j as usize >= bins {
+        0.0
+    } else {
+        amp[j as usize * NUM_BANDS + b]
+    }
+}
+
 /// The amplitude envelope of band `b` of `amp` (bins x bands, per bin centre) at every sample
 /// of `env`: linear between bin centres (centre of bin i at sample (i + 0.5) spb), held before
 /// the first centre, ramping to zero over the half bin past the last. Computed per segment
 /// between two centres (a start value and a step), in f32 like the samples it scales.
 fn band_envelope(amp: &[f64], b: usize, bins: usize, spb: f64, env: &mut [f32]) {
-    let at = |j: i64| -> f64 {
-        if j < 0 {
-            amp[b]
-        } else if j as usize >= bins {
-            0.0
-        } else {
-            amp[j as usize * NUM_BANDS + b]
-        }
-    };
+    let at = |j: i64| bin_amplitude(amp, b, bins, j);
     let len = env.len();
     let mut n = 0usize;
     let mut i = -1i64;
@@ -557,16 +561,8 @@ mod tests {
                 band_envelope(&amp, b, bins, spb, &mut env);
                 for (n, &e) in env.iter().enumerate() {
                     let x = n as f64 / spb - 0.5;
-                    let at = |j: f64| -> f64 {
-                        if j < 0.0 {
-                            amp[b]
-                        } else if j as usize >= bins {
-                            0.0
-                        } else {
-                            amp[j as usize * NUM_BANDS + b]
-                        }
-                    };
                     let i = x.floor();
+                    let at = |j: f64| bin_amplitude(&amp, b, bins, j as i64);
                     let want = at(i) * (1.0 - (x - i)) + at(i + 1.0) * (x - i);
                     assert!(
                         (f64::from(e) - want).abs() <= 1e-5 * (1.0 + want.abs()),
