@@ -696,13 +696,16 @@ fn occluded_pairs_do_not_change_when_shifted_by_a_millimetre() {
         bad.len(),
         bad[..bad.len().min(20)].join("\n")
     );
-    // Early energy: the leaks are gone; what remains are specular paths that graze edges the
-    // edge model does not cover (lintel bottoms, furniture corners) on the exact grid
-    // geometry, where a 1 mm move switches one path on or off. Measured on these 8 scenes:
-    // 2.1 % of pairs >= 1 dB and 1.0 % >= 3 dB (issue 9 found 18.6 % > 3 dB on the old engine):
-    // a guard against the leaks coming back, not yet the < 1 dB for every pair the issue asks.
+    // Early energy: the leaks are gone, and junctions (a reflection point right under a wall
+    // or at a T, a reflection at a wall end, a direct path through a junction) read the mean
+    // of their sides. What remains are junctions whose two sides differ in the model itself
+    // (a leg bent around an edge on one side, lost on the other; a transmitted path through a
+    // jamb or a corner with no diffracted path; a corner path pruned from the image tree on
+    // one side), where a 1 mm move still switches a path. Measured on these 8 scenes: 1.03 % of
+    // pairs >= 1 dB and 0.40 % >= 3 dB (2.1 % and 1.0 % before the junction rules; issue 9
+    // found 18.6 % > 3 dB on the old engine): not yet the < 1 dB for every pair the issue asks.
     assert!(
-        f1 < 0.03 && f3 < 0.015,
+        f1 < 0.0125 && f3 < 0.005,
         "early energy of {pairs} occluded pairs: {f1:.4} differ by >= 1 dB, {f3:.4} by >= 3 dB"
     );
 }

@@ -11,7 +11,8 @@ use crate::scene::geom::{self, P2};
 use crate::scene::NUM_BANDS;
 
 use super::paths::{
-    air_gain, apply_edge, dist3, sub3, unit, xy, Arrival, Geometry, LEG_SHADOW_MAX, P3,
+    air_gain, apply_edge, dist3, sub3, unit, xy, Arrival, Geometry, JUNCTION_NUDGE, LEG_SHADOW_MAX,
+    P3,
 };
 use super::{MIN_DISTANCE, SPEED_OF_SOUND};
 
@@ -153,154 +154,239 @@ impl ImageTree {
     /// Each path is backtraced from the receiver through the images (last reflection first).
     /// A reflection point must lie on its surface; every leg must be free of walls, lintels and
     /// furniture, and the path may not pass through a panel at a reflection point itself
-    /// ([`Geometry::vertex_blocked`]). A reflection point exactly at the shared end of two
-    /// collinear walls belongs to one of them only (the wall for which it is the
-    /// lexicographically smaller end point), so it is not counted twice.
+    /// ([`Geometry::vertex_blocked`]).
+    ///
+    /// Junctions, where a millimetre decides between different paths, are given the mean of
+    /// their sides, so the level there lies between its neighbours' instead of off both:
+    /// - a reflection point cut off at a junction of panels (a floor or ceiling point right
+    ///   under or over a wall or a wall junction, a wall point at a T junction) is evaluated
+    ///   on each side of it, moved there by [`JUNCTION_NUDGE`] (along the wall for a wall
+    ///   point, into each sector between the panels for a floor or ceiling point,
+    ///   [`Geometry::junction_sectors`]): each side's path, its leg across the junction bent
+    ///   around an edge or lost, weighted by that side's share (half, or the sector's angle);
+    /// - a wall reflection exactly at a wall end that is not a diffracting edge (an end shared
+    ///   with a collinear wall, which reflects the other half, or a corner past which nothing
+    ///   reflects) counts at half the energy;
+    /// - a reflection point at a wall's floor or ceiling corner, or on a room's edge, up to
+    ///   rounding, is on the wall and in the room.
     pub fn arrivals(&self, g: &Geometry, receiver: P3, out: &mut Vec<Arrival>) {
         let mut chain: Vec<u32> = Vec::with_capacity(8);
-        let mut pts: Vec<P3> = Vec::with_capacity(10);
-        'images: for k in 0..self.images.len() {
+        let mut pts: Vec<(P3, usize)> = Vec::with_capacity(10);
+        for k in 0..self.images.len() {
             chain.clear();
-            pts.clear();
             let mut c = k as u32;
             while c != u32::MAX {
                 chain.push(c);
                 c = self.images[c as usize].parent;
             }
-            let mut cur = receiver;
-            pts.push(receiver);
-            let mut gain = [1.0f64; NUM_BANDS];
-            let mut prev_rank = usize::MAX;
-            // The edge whose reflection boundary the previous / current reflection accounts for.
-            let mut prev_edge = usize::MAX;
-            for &m in chain.iter() {
-                let im = &self.images[m as usize];
-                // Two reflections at one point (the path meets a floor-wall or wall-wall corner
-                // exactly): that point starts the next segment (t = 0), and of the two orders of
-                // the pair only the one with increasing reflector rank counts.
-                let rank = match im.refl {
-                    Reflector::Wall(j) => j as usize,
-                    Reflector::Floor => g.num_walls,
-                    Reflector::Ceiling => g.num_walls + 1,
-                };
-                let t_ok = |t: f64| {
-                    t < 1.0 - 1e-9
-                        && (t > 1e-9
-                            || (std::env::var("NOT0").is_err()
-                                && t.abs() <= 1e-9
-                                && prev_rank < rank))
-                };
-                let mut hit_edge = usize::MAX;
-                let (hit, mat) = match im.refl {
-                    Reflector::Wall(j) => {
-                        let w = &g.panels[j as usize];
-                        // Crossing of the backtraced segment with the wall's line.
-                        let (r, sv) = (geom::sub(xy(im.pos), xy(cur)), geom::sub(w.b, w.a));
-                        let den = geom::cross(r, sv);
-                        if den.abs() < 1e-12 {
-                            continue 'images;
-                        }
-                        let qp = geom::sub(w.a, xy(cur));
-                        let (t, u) = (geom::cross(qp, sv) / den, geom::cross(qp, r) / den);
-                        if !t_ok(t) {
-                            continue 'images;
-                        }
-                        let h = lerp3(cur, im.pos, t);
-                        if h[2] < w.z0 || h[2] > w.z1 {
-                            continue 'images;
-                        }
-                        let du = 1e-9;
-                        let inside = (-du..=1.0 + du).contains(&u);
-                        let end = usize::from(u > 0.5);
-                        hit_edge = usize::MAX;
-                        match g.wall_apex[j as usize][end] {
-                            // Near a jamb or free end: the reflection fades across its
-                            // boundary (lit side inside the wall, shadow side past its end).
-                            Some(e) if h[2] <= g.apex_top[e] => {
-                                hit_edge = e;
-                                let (delta, _) = g.edge_detour(cur, im.pos, e);
-                                if !inside && delta >= LEG_SHADOW_MAX {
-                                    continue 'images;
-                                }
-                                apply_edge(delta, !inside, &mut gain);
-                            }
-                            _ => {
-                                if !inside {
-                                    continue 'images;
-                                }
-                                // The end shared with a collinear neighbour belongs to one wall.
-                                let lex_less = |p: P2, q: P2| (p[0], p[1]) < (q[0], q[1]);
-                                let hi_end = if lex_less(w.a, w.b) { 1.0 } else { 0.0 };
-                                if (u - hi_end).abs() <= du {
-                                    continue 'images;
-                                }
-                            }
-                        }
-                        (h, w.material)
-                    }
-                    Reflector::Floor | Reflector::Ceiling => {
-                        let plane = if im.refl == Reflector::Floor {
-                            0.0
-                        } else {
-                            g.ceiling
-                        };
-                        let den = im.pos[2] - cur[2];
-                        if den.abs() < 1e-12 {
-                            continue 'images;
-                        }
-                        let t = (plane - cur[2]) / den;
-                        if !t_ok(t) {
-                            continue 'images;
-                        }
-                        let h = lerp3(cur, im.pos, t);
-                        let mat = if im.refl == Reflector::Floor {
-                            match g.floor_material(xy(h)) {
-                                Some(m) => m,
-                                None => continue 'images,
-                            }
-                        } else {
-                            if g.floor_material(xy(h)).is_none() {
-                                continue 'images;
-                            }
-                            g.ceiling_material
-                        };
-                        (h, mat)
-                    }
-                };
-                let fresh = dist3(cur, hit) > 1e-9;
-                if fresh && !g.leg(cur, hit, [prev_edge, hit_edge], &mut gain) {
-                    continue 'images;
-                }
-                let (a, s) = (&g.absorption[mat], &g.scattering[mat]);
-                for b in 0..NUM_BANDS {
-                    gain[b] *= ((1.0 - a[b]) * (1.0 - s[b])).max(0.0).sqrt();
-                }
-                cur = hit;
-                prev_rank = rank;
-                prev_edge = hit_edge;
-                if fresh {
-                    pts.push(hit);
-                }
-            }
-            if !g.leg(cur, self.source, [prev_edge, usize::MAX], &mut gain) {
+            let Some(energy) = self.path_energy(g, &chain, receiver, &[], &mut pts) else {
                 continue;
-            }
-            pts.push(self.source);
-            if pts.windows(3).any(|w| g.vertex_blocked(w[0], w[1], w[2])) {
-                continue;
-            }
+            };
             let last = &self.images[k];
             let len = dist3(receiver, last.pos).max(MIN_DISTANCE);
             let air = air_gain(len);
-            if gain.iter().all(|&v| v <= 0.0) {
-                continue;
-            }
             out.push(Arrival {
                 delay: dist3(receiver, last.pos) / SPEED_OF_SOUND,
-                gain: std::array::from_fn(|b| gain[b] * air[b] / len),
+                gain: std::array::from_fn(|b| energy[b].sqrt() * air[b] / len),
                 dir: unit(sub3(last.pos, receiver)),
             });
         }
+    }
+
+    /// Energy factor per band (squared amplitude of absorption, scattering, edge terms and
+    /// junction weights; spreading and air left out) of the path of image `chain[0]` (its
+    /// chain of images, last reflection first) at `receiver`, None when no path is valid.
+    /// `nudge[i]`, where given, moves the i-th reflection point in plan (a side of a junction).
+    /// `pts` is scratch space.
+    fn path_energy(
+        &self,
+        g: &Geometry,
+        chain: &[u32],
+        receiver: P3,
+        nudge: &[P2],
+        pts: &mut Vec<(P3, usize)>,
+    ) -> Option<[f64; NUM_BANDS]> {
+        pts.clear();
+        let mut cur = receiver;
+        pts.push((receiver, usize::MAX));
+        let mut gain = [1.0f64; NUM_BANDS];
+        let mut weight = 1.0;
+        let mut prev_rank = usize::MAX;
+        // The edge whose reflection boundary the previous / current reflection accounts for.
+        let mut prev_edge = usize::MAX;
+        for (step, &m) in chain.iter().enumerate() {
+            let im = &self.images[m as usize];
+            // Two reflections at one point (the path meets a floor-wall or wall-wall corner
+            // exactly): that point starts the next segment (t = 0), and of the two orders of
+            // the pair only the one with increasing reflector rank counts.
+            let rank = match im.refl {
+                Reflector::Wall(j) => j as usize,
+                Reflector::Floor => g.num_walls,
+                Reflector::Ceiling => g.num_walls + 1,
+            };
+            let t_ok =
+                |t: f64| t < 1.0 - 1e-9 && (t > 1e-9 || (t.abs() <= 1e-9 && prev_rank < rank));
+            let shift = |h: P3| match nudge.get(step) {
+                Some(d) => [h[0] + d[0], h[1] + d[1], h[2]],
+                None => h,
+            };
+            let mut hit_edge = usize::MAX;
+            let (hit, mat) = match im.refl {
+                Reflector::Wall(j) => {
+                    let w = &g.panels[j as usize];
+                    // Crossing of the backtraced segment with the wall's line.
+                    let (r, sv) = (geom::sub(xy(im.pos), xy(cur)), geom::sub(w.b, w.a));
+                    let den = geom::cross(r, sv);
+                    if den.abs() < 1e-12 {
+                        return None;
+                    }
+                    let qp = geom::sub(w.a, xy(cur));
+                    let (t, u) = (geom::cross(qp, sv) / den, geom::cross(qp, r) / den);
+                    if !t_ok(t) {
+                        return None;
+                    }
+                    let h = lerp3(cur, im.pos, t);
+                    // A point at the wall's floor or ceiling corner, up to rounding, is on it.
+                    let dz = 1e-9;
+                    if h[2] < w.z0 - dz || h[2] > w.z1 + dz {
+                        return None;
+                    }
+                    let du = 1e-9;
+                    let inside = (-du..=1.0 + du).contains(&u);
+                    let end = usize::from(u > 0.5);
+                    match g.wall_apex[j as usize][end] {
+                        // Near a jamb or free end: the reflection fades across its
+                        // boundary (lit side inside the wall, shadow side past its end).
+                        Some(e) if h[2] <= g.apex_top[e] => {
+                            hit_edge = e;
+                            let (delta, _) = g.edge_detour(cur, im.pos, e);
+                            if !inside && delta >= LEG_SHADOW_MAX {
+                                return None;
+                            }
+                            apply_edge(delta, !inside, &mut gain);
+                        }
+                        _ => {
+                            if !inside {
+                                return None;
+                            }
+                            // Exactly at the end: half of it reflects (the other half on a
+                            // collinear neighbour, or nowhere past a corner).
+                            if u.abs() <= du || (u - 1.0).abs() <= du {
+                                weight *= 0.5;
+                            }
+                        }
+                    }
+                    (shift(h), w.material)
+                }
+                Reflector::Floor | Reflector::Ceiling => {
+                    let plane = if im.refl == Reflector::Floor {
+                        0.0
+                    } else {
+                        g.ceiling
+                    };
+                    let den = im.pos[2] - cur[2];
+                    if den.abs() < 1e-12 {
+                        return None;
+                    }
+                    let t = (plane - cur[2]) / den;
+                    if !t_ok(t) {
+                        return None;
+                    }
+                    let h = shift(lerp3(cur, im.pos, t));
+                    let mat = if im.refl == Reflector::Floor {
+                        g.floor_material_near(xy(h))?
+                    } else {
+                        g.floor_material_near(xy(h))?;
+                        g.ceiling_material
+                    };
+                    (h, mat)
+                }
+            };
+            let fresh = dist3(cur, hit) > 1e-9;
+            if fresh && !g.leg(cur, hit, [prev_edge, hit_edge], &mut gain) {
+                return None;
+            }
+            let (a, s) = (&g.absorption[mat], &g.scattering[mat]);
+            for b in 0..NUM_BANDS {
+                gain[b] *= ((1.0 - a[b]) * (1.0 - s[b])).max(0.0).sqrt();
+            }
+            cur = hit;
+            prev_rank = rank;
+            prev_edge = hit_edge;
+            if fresh {
+                pts.push((hit, step));
+            }
+        }
+        if !g.leg(cur, self.source, [prev_edge, usize::MAX], &mut gain) {
+            return None;
+        }
+        pts.push((self.source, usize::MAX));
+        if let Some(i) = pts
+            .windows(3)
+            .position(|w| g.vertex_blocked(w[0].0, w[1].0, w[2].0))
+        {
+            let (v, step) = pts[i + 1];
+            return self.junction_energy(g, chain, receiver, nudge, v, step);
+        }
+        if gain.iter().all(|&v| v <= 0.0) {
+            return None;
+        }
+        Some(std::array::from_fn(|b| weight * gain[b] * gain[b]))
+    }
+
+    /// The mean energy over the sides of the junction of panels that cuts the path of `chain`
+    /// at its reflection point `v` (chain step `step`): the path traced again with that point
+    /// moved to each side. A wall reflection point on another panel (a T junction, a corner)
+    /// moves by [`JUNCTION_NUDGE`] either way along its wall, each side at half the energy (a
+    /// side past the wall's end reflects nothing, which is what the half weight of a
+    /// reflection exactly at a wall end stands for); a floor or ceiling point moves into each
+    /// sector between the panels, weighted by its angle ([`Geometry::junction_sectors`]).
+    /// None when the point was moved already, is on no junction, or no side has a valid path.
+    fn junction_energy(
+        &self,
+        g: &Geometry,
+        chain: &[u32],
+        receiver: P3,
+        nudge: &[P2],
+        v: P3,
+        step: usize,
+    ) -> Option<[f64; NUM_BANDS]> {
+        if step == usize::MAX || nudge.get(step).is_some_and(|d| d != &[0.0, 0.0]) {
+            return None;
+        }
+        let sides: Vec<(P2, f64)> = match self.images[chain[step] as usize].refl {
+            Reflector::Wall(j) => {
+                if !g.panel_through(xy(v), v[2], j as usize) {
+                    return None;
+                }
+                let p = &g.panels[j as usize];
+                let d = geom::sub(p.b, p.a);
+                let len2 = geom::dot(d, d);
+                let u = geom::dot(geom::sub(xy(v), p.a), d) / len2;
+                let du = JUNCTION_NUDGE / len2.sqrt();
+                [1.0, -1.0]
+                    .into_iter()
+                    .filter(|&sign| (0.0..=1.0).contains(&(u + sign * du)))
+                    .map(|sign| (geom::scale(d, sign * du), 0.5))
+                    .collect()
+            }
+            _ => g.junction_sectors(v)?,
+        };
+        let mut moved: Vec<P2> = vec![[0.0, 0.0]; chain.len()];
+        moved[..nudge.len()].copy_from_slice(nudge);
+        let mut pts = Vec::with_capacity(chain.len() + 2);
+        let mut sum = [0.0; NUM_BANDS];
+        let mut any = false;
+        for (d, weight) in sides {
+            moved[step] = d;
+            if let Some(e) = self.path_energy(g, chain, receiver, &moved, &mut pts) {
+                any = true;
+                for b in 0..NUM_BANDS {
+                    sum[b] += weight * e[b];
+                }
+            }
+        }
+        any.then_some(sum)
     }
 }
 

@@ -106,6 +106,14 @@ const T_EPS: f64 = 1e-6;
 /// gap the open-segment tests leave at a leg's end (`T_EPS` times the leg's length, up to some
 /// 30 um), so no vertex slips between the two tests, and well below any detail of a scene.
 pub const ON_PANEL_EPS: f64 = 1e-4;
+/// Distance (metres, 1 mm) from the panels through a junction at which a reflection point is
+/// put to stand for one side of it ([`Geometry::junction_sectors`]): well clear of
+/// [`ON_PANEL_EPS`], and about where a receiver moved by 1-2 mm puts the reflection point.
+pub const JUNCTION_NUDGE: f64 = 1e-3;
+/// Half-width (metres) of the band around a junction of panels over which a panel ending
+/// there blends into the transmission loss of the direct sound (see
+/// [`Geometry::transmission_loss`]).
+const JUNCTION_BLEND: f64 = 0.1;
 
 impl Geometry {
     pub fn new(scene: &Scene) -> Geometry {
@@ -217,6 +225,20 @@ impl Geometry {
             .map(|r| r.2)
     }
 
+    /// [`Geometry::floor_material`], counting a point up to 1 nm outside a room (a reflection
+    /// point on a room's edge, up to rounding) as in it.
+    pub fn floor_material_near(&self, p: P2) -> Option<usize> {
+        let e = 1e-9;
+        self.floor_material(p).or_else(|| {
+            self.rooms
+                .iter()
+                .find(|(lo, hi, _)| {
+                    geom::point_in_rect(p, [lo[0] - e, lo[1] - e], [hi[0] + e, hi[1] + e])
+                })
+                .map(|r| r.2)
+        })
+    }
+
     /// Whether `p` lies inside the scene volume (a room, between floor and ceiling).
     pub fn contains(&self, p: P3) -> bool {
         p.iter().all(|v| v.is_finite())
@@ -290,7 +312,11 @@ impl Geometry {
     /// inside it). The two legs split the directions around `v` into two arcs; the path is cut
     /// off when both arcs hold a panel direction (the legs lie in different sectors between
     /// walls). A wall that only touches the path at its free end (a jamb) leaves one arc free:
-    /// the edge terms of the legs handle that graze, continuously on both sides.
+    /// the edge terms of the legs handle that graze, continuously on both sides. A panel on
+    /// which `prev` or `next` lies too does not count (the leg runs along it, into a wall
+    /// reflection beside a floor or ceiling point at the wall's foot or top). The image
+    /// sources give a path cut here the mean of the junction's sides
+    /// ([`Geometry::junction_sectors`]).
     pub fn vertex_blocked(&self, prev: P3, v: P3, next: P3) -> bool {
         let tol = ON_PANEL_EPS;
         let (a, b) = (geom::sub(xy(prev), xy(v)), geom::sub(xy(next), xy(v)));
@@ -305,6 +331,28 @@ impl Geometry {
         }
         let (lo, hi) = if tb >= 0.0 { (0.0, tb) } else { (tb, 0.0) };
         let (mut in_first, mut in_second) = (false, false);
+        self.for_panel_dirs(v, &[xy(prev), xy(next)], |dir| {
+            let mut t = angle(dir);
+            if t <= -std::f64::consts::PI + eps {
+                t = std::f64::consts::PI;
+            }
+            // The legs at angles 0 and tb cut the circle into (lo, hi) and the rest.
+            if t > lo + eps && t < hi - eps {
+                in_first = true;
+            } else if t > hi + eps || t < lo - eps {
+                in_second = true;
+            }
+        });
+        in_first && in_second
+    }
+
+    /// Calls `f` with the plan direction of every panel leaving the point `v` (within
+    /// [`ON_PANEL_EPS`]): one for a panel that ends at `v`, two for one that runs through it.
+    /// A panel on which one of the legs' far ends `ends` lies too is left out: that leg runs
+    /// along it (into a reflection on that wall right beside a floor or ceiling point at its
+    /// foot or top), so it cannot cross it.
+    fn for_panel_dirs(&self, v: P3, ends: &[P2], mut f: impl FnMut(P2)) {
+        let tol = ON_PANEL_EPS;
         for w in &self.panels {
             if v[2] < w.z0 - tol || v[2] > w.z1 + tol {
                 continue;
@@ -312,29 +360,136 @@ impl Geometry {
             if geom::point_segment_dist(xy(v), w.a, w.b) > tol {
                 continue;
             }
+            if ends
+                .iter()
+                .any(|&e| geom::point_segment_dist(e, w.a, w.b) <= tol)
+            {
+                continue;
+            }
             let d = geom::sub(w.b, w.a);
             let at_a = geom::dist(xy(v), w.a) <= tol;
             let at_b = geom::dist(xy(v), w.b) <= tol;
-            let dirs: &[P2] = match (at_a, at_b) {
-                (true, false) => &[d],
-                (false, true) => &[[-d[0], -d[1]]],
-                (false, false) => &[d, [-d[0], -d[1]]],
-                (true, true) => &[],
-            };
-            for &dir in dirs {
-                let mut t = angle(dir);
-                if t <= -std::f64::consts::PI + eps {
-                    t = std::f64::consts::PI;
+            match (at_a, at_b) {
+                (true, false) => f(d),
+                (false, true) => f([-d[0], -d[1]]),
+                (false, false) => {
+                    f(d);
+                    f([-d[0], -d[1]]);
                 }
-                // The legs at angles 0 and tb cut the circle into (lo, hi) and the rest.
-                if t > lo + eps && t < hi - eps {
-                    in_first = true;
-                } else if t > hi + eps || t < lo - eps {
-                    in_second = true;
+                (true, true) => {}
+            }
+        }
+    }
+
+    /// The sides of a junction of panels at a floor or ceiling reflection point `v`: for each
+    /// sector between the panels leaving `v` (within [`ON_PANEL_EPS`]), a plan offset that moves
+    /// `v` into it, along its bisector and [`JUNCTION_NUDGE`] clear of the panels bounding it,
+    /// and the sector's share of the full turn. None when fewer than two panel directions
+    /// leave `v` (no panel, or a free end: nothing to split).
+    ///
+    /// A receiver moved by a millimetre in any direction moves the reflection point into one
+    /// of the sectors, about in proportion to their angles, where the path is the one whose
+    /// legs across the panels are cut and bent around an edge (or lost); the mean over the
+    /// sectors so weighted is what the level at the junction is given.
+    pub fn junction_sectors(&self, v: P3) -> Option<Vec<(P2, f64)>> {
+        use std::f64::consts::{PI, TAU};
+        let mut angles: Vec<f64> = Vec::with_capacity(6);
+        self.for_panel_dirs(v, &[], |d| angles.push(d[1].atan2(d[0])));
+        angles.sort_by(f64::total_cmp);
+        angles.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
+        if angles.len() > 1 && angles[0] + TAU - angles[angles.len() - 1] < 1e-9 {
+            angles.pop();
+        }
+        if angles.len() < 2 {
+            return None;
+        }
+        let n = angles.len();
+        Some(
+            (0..n)
+                .map(|i| {
+                    let (lo, hi) = (
+                        angles[i],
+                        if i + 1 < n {
+                            angles[i + 1]
+                        } else {
+                            angles[0] + TAU
+                        },
+                    );
+                    let (mid, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
+                    let r = JUNCTION_NUDGE / half.min(0.5 * PI).sin().max(1e-3);
+                    ([r * mid.cos(), r * mid.sin()], (hi - lo) / TAU)
+                })
+                .collect(),
+        )
+    }
+
+    /// Whether a panel other than panel `own` and spanning height `z` passes through the plan
+    /// point `p` (within [`ON_PANEL_EPS`]).
+    pub fn panel_through(&self, p: P2, z: f64, own: usize) -> bool {
+        let tol = ON_PANEL_EPS;
+        self.panels.iter().enumerate().any(|(i, w)| {
+            i != own
+                && z >= w.z0 - tol
+                && z <= w.z1 + tol
+                && geom::point_segment_dist(p, w.a, w.b) <= tol
+        })
+    }
+
+    /// Transmission loss (dB per band) of the direct sound along the segment p-q: the sum of
+    /// the losses of the panels it crosses. Where it passes a junction of panels (a T, a
+    /// corner, two collinear walls meeting), a millimetre decides which panels it crosses, and
+    /// a panel that ends there counts in proportion to how far it reaches past the segment:
+    /// half when the segment runs through the junction, rising (falling) linearly to all (none)
+    /// of its loss [`JUNCTION_BLEND`] past (short of) it. A wall through a junction so counts
+    /// once on either side, a T's stem from none to all, and the level is continuous there.
+    /// Free ends (jambs, free wall ends) stay sharp: their edges carry the shadow boundary.
+    pub fn transmission_loss(&self, p: P3, q: P3) -> [f64; NUM_BANDS] {
+        let mut tl = [0.0; NUM_BANDS];
+        let (p2, r) = (xy(p), geom::sub(xy(q), xy(p)));
+        let len = geom::norm(r);
+        if len < 1e-12 {
+            return tl;
+        }
+        let n = [-r[1] / len, r[0] / len];
+        for (i, w) in self.panels.iter().enumerate() {
+            let sv = geom::sub(w.b, w.a);
+            let den = geom::cross(r, sv);
+            if den.abs() < 1e-12 {
+                continue;
+            }
+            let qp = geom::sub(w.a, p2);
+            let (t, u) = (geom::cross(qp, sv) / den, geom::cross(qp, r) / den);
+            if t <= T_EPS || t >= 1.0 - T_EPS {
+                continue;
+            }
+            let z = p[2] + t * (q[2] - p[2]);
+            if z < w.z0 || z > w.z1 {
+                continue;
+            }
+            // Signed distances of the panel's ends from the line p-q.
+            let (sa, sb) = (
+                geom::dot(n, geom::sub(w.a, p2)),
+                geom::dot(n, geom::sub(w.b, p2)),
+            );
+            let share = |end: P2, s_end: f64, s_other: f64, past: bool| {
+                if s_end.abs() < JUNCTION_BLEND && self.panel_through(end, z, i) {
+                    // How far this end lies past the line, seen from the panel's other end.
+                    let reach = -s_end * s_other.signum();
+                    (0.5 + reach / (2.0 * JUNCTION_BLEND)).clamp(0.0, 1.0)
+                } else {
+                    f64::from(u8::from(past))
+                }
+            };
+            let eps = 1e-9;
+            let f = share(w.a, sa, sb, u >= -eps).min(share(w.b, sb, sa, u <= 1.0 + eps));
+            if f > 0.0 {
+                let t = transmission_db(self.transmission_db[w.material]);
+                for b in 0..NUM_BANDS {
+                    tl[b] += f * t[b];
                 }
             }
         }
-        in_first && in_second
+        tl
     }
 
     /// The box top the segment p-q passes closest to (for the over-the-top diffraction): the
@@ -598,13 +753,7 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
         return;
     }
     // Transmitted direct sound.
-    let mut tl = [0.0; NUM_BANDS];
-    for &i in &crossed {
-        let t = transmission_db(g.transmission_db[g.panels[i].material]);
-        for b in 0..NUM_BANDS {
-            tl[b] += t[b];
-        }
-    }
+    let tl = g.transmission_loss(s, receiver);
     out.push(Arrival {
         delay: dist3(s, receiver) / SPEED_OF_SOUND,
         gain: std::array::from_fn(|b| air[b] / d * db_to_gain(-tl[b])),
