@@ -701,11 +701,11 @@ fn occluded_pairs_do_not_change_when_shifted_by_a_millimetre() {
     // of their sides. What remains are junctions whose two sides differ in the model itself
     // (a leg bent around an edge on one side, lost on the other; a transmitted path through a
     // jamb or a corner with no diffracted path; a corner path pruned from the image tree on
-    // one side), where a 1 mm move still switches a path. Measured on these 8 scenes: 1.03 % of
+    // one side), where a 1 mm move still switches a path. Measured on these 8 scenes: 0.98 % of
     // pairs >= 1 dB and 0.40 % >= 3 dB (2.1 % and 1.0 % before the junction rules; issue 9
     // found 18.6 % > 3 dB on the old engine): not yet the < 1 dB for every pair the issue asks.
     assert!(
-        f1 < 0.0125 && f3 < 0.005,
+        f1 < 0.012 && f3 < 0.005,
         "early energy of {pairs} occluded pairs: {f1:.4} differ by >= 1 dB, {f3:.4} by >= 3 dB"
     );
 }

@@ -41,7 +41,7 @@ pub struct ImageTree {
 }
 
 /// Wall-to-wall visibility (symmetric, row-major over walls) from sample points every
-/// ~0.5 m along each wall at mid-height.
+/// ~0.5 m along each wall at three heights (see `wall_samples`).
 pub fn wall_visibility(g: &Geometry) -> Vec<bool> {
     let n = g.num_walls;
     let samples: Vec<Vec<P3>> = (0..n).map(|i| wall_samples(g, i)).collect();
@@ -58,16 +58,20 @@ pub fn wall_visibility(g: &Geometry) -> Vec<bool> {
     vis
 }
 
+/// Sample points of wall `i` for the pruning: every ~0.5 m along it, each at mid-height and
+/// 5 cm above its foot and below its top, so a wall seen only low or high (past a piece of
+/// furniture, or where a path meets it at its corner with the floor or the ceiling) is not
+/// pruned.
 fn wall_samples(g: &Geometry, i: usize) -> Vec<P3> {
     let w = &g.panels[i];
     let len = geom::dist(w.a, w.b);
     let k = ((len / 0.5).ceil() as usize).max(3);
-    let z = 0.5 * (w.z0 + w.z1);
+    let zs = [w.z0 + 0.05, 0.5 * (w.z0 + w.z1), w.z1 - 0.05];
     (0..k)
-        .map(|s| {
+        .flat_map(|s| {
             let t = (s as f64 + 0.5) / k as f64;
             let p = geom::add(w.a, geom::scale(geom::sub(w.b, w.a), t));
-            [p[0], p[1], z]
+            zs.map(|z| [p[0], p[1], z])
         })
         .collect()
 }
