@@ -17,8 +17,9 @@ def keep_freed_memory() -> bool:
     1 GiB free. Arenas are capped at one per core this process may use: glibc adds an arena
     whenever a thread finds its own locked, and each keeps the pieces of what it freed, so
     with the RIR cache's churn of 256 KiB spectra and 13.5 KB observations the anonymous RSS
-    of `savn bench soak` (2 cores) rose 7.5 % after the cache had filled, against 2.2 % with two
-    arenas. No-op (False) where the C library is not glibc."""
+    of `savn bench soak` (2 cores, 480 000 steps) rose 7.5 % after the cache had filled, 2.4 %
+    with `MALLOC_ARENA_MAX=2` and 4.0 % with this cap (BENCHMARKS.md). No-op (False) where
+    the C library is not glibc."""
     import ctypes
     import platform
 

@@ -217,18 +217,9 @@ class Trainer:
                 )
         self.num_envs = self.env.num_envs
         self.shapes = obs_shapes(self.env)
-        # Initial weights on one thread: orthogonal init runs a QR whose last bits depend on
-        # torch's thread count, so a seed gives the same weights on any machine and in any
-        # process (the first trainer of a process used to build with every core, later ones
-        # with the count an earlier one set).
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
-            self.agent = build_agent(
-                cfg.model.agent, cfg.model, self.shapes, len(self.env.classes), seed=cfg.train.seed
-            ).to(self.device)
-        finally:
-            torch.set_num_threads(threads)
+        self.agent = build_agent(
+            cfg.model.agent, cfg.model, self.shapes, len(self.env.classes), seed=cfg.train.seed
+        ).to(self.device)
         self.dist.broadcast_params(self.agent)
         self.forward = self.agent
         if cfg.train.compile:

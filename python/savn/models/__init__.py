@@ -70,6 +70,13 @@ def build_agent(
     if name in BASELINES:
         return BASELINES[name](seed)
     cls = LEARNED[name]
+    import torch
+
+    # Initial weights on one thread: orthogonal init runs a QR whose last bits depend on
+    # torch's thread count, so a seed gives the same weights on any machine and in any process
+    # (a trainer built first in a process used every core, later ones the count set before).
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
     try:
         if cls is ExtractorAgent:
             if extractor is None:
@@ -87,3 +94,5 @@ def build_agent(
         if isinstance(e, ConfigError):
             raise
         raise ConfigError(str(e)) from None
+    finally:
+        torch.set_num_threads(threads)

@@ -760,20 +760,22 @@ impl Engine {
         if !self.cfg.cache_observations {
             return self.render_uncached(l, output, s, out);
         }
+        let sources: Vec<([u64; 3], u32)> = chosen(l, output_mixture(output))?
+            .iter()
+            .map(|src| (bits(src.position), src.clip_id))
+            .collect();
+        let key_bytes = 64 + std::mem::size_of_val(sources.as_slice());
         let key = Key::Observation {
             scene: l.scene,
             rcv: l.node,
             heading: l.heading % 4,
             output: output.code(),
-            sources: chosen(l, output_mixture(output))?
-                .iter()
-                .map(|src| (bits(src.position), src.clip_id))
-                .collect(),
+            sources,
         };
         let v = self.cache.get_or_try_insert::<SimError>(&key, || {
             let mut obs = vec![0f32; output.floats()];
             self.render_uncached(l, output, s, &mut obs)?;
-            let b = (obs.len() * 4 + 64 + 32 * l.sources.len()) as u64;
+            let b = (obs.len() * 4 + key_bytes) as u64;
             Ok((Value::Observation(obs), b))
         })?;
         let Value::Observation(obs) = &*v else {
@@ -790,10 +792,11 @@ impl Engine {
         s: &mut AudioScratch,
         out: &mut [f32],
     ) -> Result<()> {
+        let mixture = output_mixture(output);
         match output {
-            AudioOutput::Waveform => self.waveform(l, Mixture::All, &mut s.dsp, out),
-            AudioOutput::Spectrogram(m) => {
-                self.waveform(l, m, &mut s.dsp, &mut s.wave)?;
+            AudioOutput::Waveform => self.waveform(l, mixture, &mut s.dsp, out),
+            AudioOutput::Spectrogram(_) => {
+                self.waveform(l, mixture, &mut s.dsp, &mut s.wave)?;
                 for ear in 0..2 {
                     self.plans.spectrogram(
                         &s.wave[ear * WAVE_LEN..(ear + 1) * WAVE_LEN],
