@@ -12,8 +12,15 @@ use crate::scene::NUM_BANDS;
 
 use super::paths::{
     air_gain, apply_edge, dist3, sub3, unit, xy, Arrival, Geometry, JUNCTION_NUDGE, LEG_SHADOW_MAX,
-    P3,
+    ON_PANEL_EPS, P3,
 };
+
+/// Half-width (metres) of the footprint given a floor or ceiling reflection next to a wall that
+/// runs between its two legs (see [`ImageTree::spot_energy`]). A reflection's footprint is at
+/// least its first Fresnel zone, sqrt(lambda d1 d2 / (d1 + d2)): over 0.25 m at 8 kHz for legs
+/// of 3 m, 0.1 m for legs of 0.5 m. 5 cm understates it in every band and for every path in a
+/// room, so the blend only smooths what the point model makes a step.
+pub const SPOT_HALF_WIDTH: f64 = 0.05;
 use super::{MIN_DISTANCE, SPEED_OF_SOUND};
 
 /// A reflecting surface.
@@ -183,7 +190,7 @@ impl ImageTree {
                 chain.push(c);
                 c = self.images[c as usize].parent;
             }
-            let Some(energy) = self.path_energy(g, &chain, receiver, &[], &mut pts) else {
+            let Some(energy) = self.spot_energy(g, &chain, receiver, &mut pts) else {
                 continue;
             };
             let last = &self.images[k];
@@ -195,6 +202,132 @@ impl ImageTree {
                 dir: unit(sub3(last.pos, receiver)),
             });
         }
+    }
+
+    /// The energy of the path of `chain` at `receiver` (as [`ImageTree::path_energy`]), with a
+    /// floor or ceiling reflection point near a wall that runs between its two legs given a
+    /// footprint: the point model would switch the path at the wall's line (on one side the
+    /// leg towards the source crosses the wall, on the other the leg towards the receiver,
+    /// each bent around a different edge, or lost), so a millimetre would decide between two
+    /// levels. A uniform spot of half-width [`SPOT_HALF_WIDTH`] across the line puts the share
+    /// (w - s) / 2w of it on the far side, s the point's distance from the line: the energy is
+    /// that mix of the path here and the path with the point mirrored across the line. At the
+    /// line itself (s -> 0) this is the mean of the two sides; a point on the line (within
+    /// [`ON_PANEL_EPS`], where a leg runs along the wall) is traced [`JUNCTION_NUDGE`] to
+    /// either side of it, half each, as a junction is. At s = w the path alone. Only the
+    /// nearest such wall of the first such point counts; a point on two panels (a T, a corner)
+    /// is left to the junction rule of [`ImageTree::path_energy`].
+    fn spot_energy(
+        &self,
+        g: &Geometry,
+        chain: &[u32],
+        receiver: P3,
+        pts: &mut Vec<(P3, usize)>,
+    ) -> Option<[f64; NUM_BANDS]> {
+        let Some((step, [here_at, there_at], here_share)) = self.spot_split(g, chain, receiver)
+        else {
+            return self.path_energy(g, chain, receiver, &[], pts);
+        };
+        let mut moved: Vec<P2> = vec![[0.0, 0.0]; chain.len()];
+        moved[step] = here_at;
+        let here = self.path_energy(g, chain, receiver, &moved, pts);
+        moved[step] = there_at;
+        let there = self.path_energy(g, chain, receiver, &moved, pts);
+        if here.is_none() && there.is_none() {
+            return None;
+        }
+        let (h, t) = (here.unwrap_or_default(), there.unwrap_or_default());
+        Some(std::array::from_fn(|b| {
+            here_share * h[b] + (1.0 - here_share) * t[b]
+        }))
+    }
+
+    /// The floor or ceiling reflection point of `chain`'s path at `receiver` that lies within
+    /// [`SPOT_HALF_WIDTH`] of a panel whose line runs between the point's two neighbours on the
+    /// path: its chain step, the plan offsets of the point's two traces (none and the mirror
+    /// image across the nearest such panel's line; on the line, either side of it) and the
+    /// share of the first. Pure geometry, no visibility tests.
+    fn spot_split(
+        &self,
+        g: &Geometry,
+        chain: &[u32],
+        receiver: P3,
+    ) -> Option<(usize, [P2; 2], f64)> {
+        let mut pts: Vec<P3> = Vec::with_capacity(chain.len() + 2);
+        pts.push(receiver);
+        let mut cur = receiver;
+        for &m in chain {
+            let im = &self.images[m as usize];
+            let t = match im.refl {
+                Reflector::Wall(j) => {
+                    let w = &g.panels[j as usize];
+                    let (r, sv) = (geom::sub(xy(im.pos), xy(cur)), geom::sub(w.b, w.a));
+                    let den = geom::cross(r, sv);
+                    if den.abs() < 1e-12 {
+                        return None;
+                    }
+                    geom::cross(geom::sub(w.a, xy(cur)), sv) / den
+                }
+                Reflector::Floor | Reflector::Ceiling => {
+                    let plane = if im.refl == Reflector::Floor {
+                        0.0
+                    } else {
+                        g.ceiling
+                    };
+                    let den = im.pos[2] - cur[2];
+                    if den.abs() < 1e-12 {
+                        return None;
+                    }
+                    (plane - cur[2]) / den
+                }
+            };
+            cur = lerp3(cur, im.pos, t);
+            pts.push(cur);
+        }
+        pts.push(self.source);
+        for (step, &m) in chain.iter().enumerate() {
+            if matches!(self.images[m as usize].refl, Reflector::Wall(_)) {
+                continue;
+            }
+            let (prev, p, next) = (xy(pts[step]), pts[step + 1], xy(pts[step + 2]));
+            let (mut best, mut on_line): (Option<(f64, P2)>, usize) = (None, 0);
+            for w in &g.panels {
+                if p[2] < w.z0 - ON_PANEL_EPS || p[2] > w.z1 + ON_PANEL_EPS {
+                    continue;
+                }
+                let d = geom::sub(w.b, w.a);
+                let len = geom::norm(d);
+                let n = [-d[1] / len, d[0] / len];
+                let side = |q: P2| geom::dot(geom::sub(q, w.a), n);
+                let sp = side(xy(p));
+                let u = geom::dot(geom::sub(xy(p), w.a), d) / (len * len);
+                if sp.abs() >= SPOT_HALF_WIDTH || !(0.0..=1.0).contains(&u) {
+                    continue;
+                }
+                on_line += usize::from(sp.abs() <= ON_PANEL_EPS);
+                if best.is_some_and(|(b, _)| sp.abs() >= b.abs().max(ON_PANEL_EPS)) {
+                    continue;
+                }
+                let (a, b) = (side(prev), side(next));
+                if a.abs() <= ON_PANEL_EPS || b.abs() <= ON_PANEL_EPS || (a > 0.0) == (b > 0.0) {
+                    continue;
+                }
+                best = Some((sp, n));
+            }
+            match best {
+                Some((sp, n)) if sp.abs() > ON_PANEL_EPS => {
+                    let there = geom::scale(n, -2.0 * sp);
+                    let share = 0.5 + sp.abs() / (2.0 * SPOT_HALF_WIDTH);
+                    return Some((step, [[0.0, 0.0], there], share));
+                }
+                Some((sp, n)) if on_line == 1 => {
+                    let at = |s: f64| geom::scale(n, s - sp);
+                    return Some((step, [at(JUNCTION_NUDGE), at(-JUNCTION_NUDGE)], 0.5));
+                }
+                _ => {}
+            }
+        }
+        None
     }
 
     /// Energy factor per band (squared amplitude of absorption, scattering, edge terms and
@@ -258,10 +391,17 @@ impl ImageTree {
                     let du = 1e-9;
                     let inside = (-du..=1.0 + du).contains(&u);
                     let end = usize::from(u > 0.5);
+                    // The face the path meets (a convex corner diffracts for its open face).
+                    let face = if geom::cross(sv, geom::sub(xy(cur), w.a)) > 0.0 {
+                        1
+                    } else {
+                        -1
+                    };
                     match g.wall_apex[j as usize][end] {
-                        // Near a jamb or free end: the reflection fades across its
-                        // boundary (lit side inside the wall, shadow side past its end).
-                        Some(e) if h[2] <= g.apex_top[e] => {
+                        // Near a jamb, a free end or a convex corner (on its open face): the
+                        // reflection fades across its boundary (lit side inside the wall,
+                        // shadow side past its end).
+                        Some((e, side)) if h[2] <= g.apex_top[e] && (side == 0 || side == face) => {
                             hit_edge = e;
                             let (delta, _) = g.edge_detour(cur, im.pos, e);
                             if !inside && delta >= LEG_SHADOW_MAX {

@@ -79,9 +79,15 @@ pub struct Geometry {
     /// the floor up to `apex_top[k]`: path lengths and detours are measured to it.
     pub apexes: Vec<P2>,
     pub apex_top: Vec<f64>,
+    /// Whether diffraction point k is a convex corner (two walls meeting at an angle, seen
+    /// from the side where the open angle exceeds a half turn) rather than a jamb or a free
+    /// end: a corner diffracts only the paths that pass it on its open side.
+    pub corner: Vec<bool>,
     /// Per wall, the diffraction edge at its end `a` and at its end `b`, if that end is one (a
-    /// jamb or a free end): reflections near it fade across the reflection boundary.
-    pub wall_apex: Vec<[Option<usize>; 2]>,
+    /// jamb, a free end, a convex corner), and the face it diffracts for: 0 both (a jamb or a
+    /// free end), otherwise the sign of `cross(b - a, p - a)` of the points `p` on the corner's
+    /// open side. A reflection near it, on that face, fades across the reflection boundary.
+    pub wall_apex: Vec<[Option<(usize, i8)>; 2]>,
     /// Absorption, scattering and transmission loss per band, by material index.
     pub absorption: Vec<[f64; NUM_BANDS]>,
     pub scattering: Vec<[f64; NUM_BANDS]>,
@@ -189,16 +195,40 @@ impl Geometry {
                 }
             }
         }
-        let rooms = scene
+        let rooms: Vec<(P2, P2, usize)> = scene
             .rooms
             .iter()
             .enumerate()
             .map(|(i, r)| (r.min, r.max, scene.room_floor_material_index(i)))
             .collect();
+        let mut corner = vec![false; apexes.len()];
+        let mut corner_faces: Vec<(P2, P2)> = Vec::new();
+        for (p, mid, top) in convex_corners(scene) {
+            let at = geom::add(p, geom::scale(mid, EDGE_INSET));
+            // A corner seen only from outside the scene (the shell's) diffracts nothing.
+            if !rooms.iter().any(|(lo, hi, _)| geom::point_in_rect(at, *lo, *hi)) {
+                continue;
+            }
+            edges.push(at);
+            apexes.push(p);
+            apex_top.push(top);
+            corner.push(true);
+            corner_faces.push((p, mid));
+        }
         let wall_apex = scene
             .walls
             .iter()
-            .map(|w| [w.a, w.b].map(|end| apexes.iter().position(|&e| near(e, end))))
+            .map(|w| {
+                [w.a, w.b].map(|end| {
+                    let k = apexes.iter().position(|&e| near(e, end))?;
+                    if !corner[k] {
+                        return Some((k, 0));
+                    }
+                    let (_, mid) = corner_faces[k - (apexes.len() - corner_faces.len())];
+                    let side = geom::cross(geom::sub(w.b, w.a), mid);
+                    Some((k, if side > 0.0 { 1 } else { -1 }))
+                })
+            })
             .collect();
         Geometry {
             panels,
@@ -209,6 +239,7 @@ impl Geometry {
             edges,
             apexes,
             apex_top,
+            corner,
             wall_apex,
             absorption: table.iter().map(|m| m.absorption).collect(),
             scattering: table.iter().map(|m| m.scattering).collect(),
@@ -442,7 +473,10 @@ impl Geometry {
     /// half when the segment runs through the junction, rising (falling) linearly to all (none)
     /// of its loss [`JUNCTION_BLEND`] past (short of) it. A wall through a junction so counts
     /// once on either side, a T's stem from none to all, and the level is continuous there.
-    /// Free ends (jambs, free wall ends) stay sharp: their edges carry the shadow boundary.
+    /// Free ends (jambs, free wall ends) stay sharp when the segment crosses nothing else:
+    /// their edges carry the shadow boundary (the diffracted path around them). When it
+    /// crosses other panels too, the path around the end would have to cross them as well,
+    /// which no diffracted path here does, so a free end blends as a junction does.
     pub fn transmission_loss(&self, p: P3, q: P3) -> [f64; NUM_BANDS] {
         let mut tl = [0.0; NUM_BANDS];
         let (p2, r) = (xy(p), geom::sub(xy(q), xy(p)));
@@ -450,6 +484,8 @@ impl Geometry {
         if len < 1e-12 {
             return tl;
         }
+        let mut crossed = Vec::new();
+        self.crossed_panels(p, q, &mut crossed);
         let n = [-r[1] / len, r[0] / len];
         for (i, w) in self.panels.iter().enumerate() {
             let sv = geom::sub(w.b, w.a);
@@ -472,7 +508,8 @@ impl Geometry {
                 geom::dot(n, geom::sub(w.b, p2)),
             );
             let share = |end: P2, s_end: f64, s_other: f64, past: bool| {
-                if s_end.abs() < JUNCTION_BLEND && self.panel_through(end, z, i) {
+                let others = crossed.iter().any(|&j| j != i);
+                if s_end.abs() < JUNCTION_BLEND && (others || self.panel_through(end, z, i)) {
                     // How far this end lies past the line, seen from the panel's other end.
                     let reach = -s_end * s_other.signum();
                     (0.5 + reach / (2.0 * JUNCTION_BLEND)).clamp(0.0, 1.0)
@@ -531,18 +568,28 @@ impl Geometry {
         (dist3(p, v) + dist3(v, q) - dist3(p, q), v)
     }
 
-    /// The edge with the smallest detour for the segment p-q, if any edge exists, leaving out
-    /// the edges in `skip` (an end point's own edge).
-    fn nearest_edge(&self, p: P3, q: P3, skip: [usize; 2]) -> Option<(usize, f64, P3)> {
-        let mut best: Option<(usize, f64, P3)> = None;
+    /// The detour of the nearest edge the unobstructed segment p-q passes on its lit side
+    /// within [`LIT_MAX`] (farther ones attenuate nothing), leaving out the edges in `skip`. A
+    /// convex corner counts only when the segment passes it on its open side: its diffraction
+    /// point is in sight of both ends (a segment inside the corner's room, on the walls' closed
+    /// side, passes no edge there).
+    fn nearest_lit_edge(&self, p: P3, q: P3, skip: [usize; 2]) -> Option<f64> {
+        let mut best: Option<f64> = None;
         for k in 0..self.apexes.len() {
             if skip.contains(&k) {
                 continue;
             }
             let (delta, v) = self.edge_detour(p, q, k);
-            if best.is_none_or(|b| delta < b.1) {
-                best = Some((k, delta, v));
+            if delta >= LIT_MAX || best.is_some_and(|b| delta >= b) {
+                continue;
             }
+            if self.corner[k] {
+                let at = [self.edges[k][0], self.edges[k][1], v[2]];
+                if self.blocked(p, at) || self.blocked(at, q) {
+                    continue;
+                }
+            }
+            best = Some(delta);
         }
         best
     }
@@ -550,7 +597,7 @@ impl Geometry {
     /// Lit-side edge and box-top attenuation of an unobstructed segment p-q, multiplied into
     /// `gain` (amplitude per band): the nearest edge's and the nearest box top's lit-side terms.
     fn lit_attenuation(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) {
-        if let Some((_, delta, _)) = self.nearest_edge(p, q, skip) {
+        if let Some(delta) = self.nearest_lit_edge(p, q, skip) {
             apply_edge(delta, false, gain);
         }
         if let Some(top) = self.box_top(p, q) {
@@ -560,8 +607,9 @@ impl Geometry {
 
     /// One leg p-q of a reflected path: its edge attenuation multiplied into `gain`; false if
     /// the leg is blocked. An unobstructed leg gets the lit-side terms of [`lit_attenuation`];
-    /// a leg cut only by walls is bent around its nearest edge when the detour is below
-    /// [`LEG_SHADOW_MAX`] and both parts of the bent leg are free (shadow-side term, faded).
+    /// a leg cut only by walls is bent around the nearest edge with a detour below
+    /// [`LEG_SHADOW_MAX`] around which both parts of the bent leg are free (shadow-side term,
+    /// faded).
     /// Edges in `skip` (those whose reflection boundary an end point's reflection already
     /// accounts for; `usize::MAX` for none) are left out.
     pub fn leg(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) -> bool {
@@ -572,19 +620,83 @@ impl Geometry {
         if self.box_blocks(p, q) {
             return false;
         }
-        let Some((k, delta, v)) = self.nearest_edge(p, q, skip) else {
+        // The nearest edge the leg can bend around (both parts free): with two edges at
+        // about the same detour (the two jambs of a door), a millimetre must not switch the
+        // leg from one it can bend around to one it cannot.
+        let mut best: Option<f64> = None;
+        for k in 0..self.apexes.len() {
+            if skip.contains(&k) {
+                continue;
+            }
+            let (delta, v) = self.edge_detour(p, q, k);
+            if delta >= LEG_SHADOW_MAX || best.is_some_and(|b| delta >= b) {
+                continue;
+            }
+            let at = [self.edges[k][0], self.edges[k][1], v[2]];
+            if !self.blocked(p, at) && !self.blocked(at, q) {
+                best = Some(delta);
+            }
+        }
+        let Some(delta) = best else {
             return false;
         };
-        if delta >= LEG_SHADOW_MAX {
-            return false;
-        }
-        let at = [self.edges[k][0], self.edges[k][1], v[2]];
-        if self.blocked(p, at) || self.blocked(at, q) {
-            return false;
-        }
         apply_edge(delta, true, gain);
         true
     }
+}
+
+/// The convex corners of a scene's walls: wall end points where walls meet (no opening edge
+/// there) and the largest angle between the walls leaving the point exceeds a half turn. Per
+/// corner: the point, the unit bisector of that open angle, and the lowest height of the walls
+/// there. Free ends (one wall) are left out: they are diffraction edges of their own.
+fn convex_corners(scene: &Scene) -> Vec<(P2, P2, f64)> {
+    use std::f64::consts::{PI, TAU};
+    let near = |p: P2, q: P2| geom::dist(p, q) < 1e-3;
+    let mut points: Vec<P2> = Vec::new();
+    for w in &scene.walls {
+        for end in [w.a, w.b] {
+            if !points.iter().any(|&q| near(q, end)) {
+                points.push(end);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for p in points {
+        if scene.openings.iter().any(|o| near(p, o.a) || near(p, o.b)) {
+            continue;
+        }
+        let (mut angles, mut top) = (Vec::new(), f64::INFINITY);
+        for w in &scene.walls {
+            let d = geom::sub(w.b, w.a);
+            let dirs: &[P2] = if near(p, w.a) {
+                &[d]
+            } else if near(p, w.b) {
+                &[[-d[0], -d[1]]]
+            } else if geom::point_segment_dist(p, w.a, w.b) < 1e-3 {
+                &[d, [-d[0], -d[1]]]
+            } else {
+                continue;
+            };
+            angles.extend(dirs.iter().map(|v| v[1].atan2(v[0])));
+            top = top.min(w.height);
+        }
+        if angles.len() < 2 {
+            continue;
+        }
+        angles.sort_by(f64::total_cmp);
+        let n = angles.len();
+        let (gap, lo) = (0..n)
+            .map(|i| {
+                let hi = if i + 1 < n { angles[i + 1] } else { angles[0] + TAU };
+                (hi - angles[i], angles[i])
+            })
+            .fold((0.0, 0.0), |b, g| if g.0 > b.0 { g } else { b });
+        if gap > PI + 1e-6 {
+            let mid = lo + 0.5 * gap;
+            out.push((p, [mid.cos(), mid.sin()], top));
+        }
+    }
+    out
 }
 
 /// Multiplies the edge attenuation of a detour `delta` into `gain`: lit side (`shadow` false)
