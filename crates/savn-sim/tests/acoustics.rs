@@ -1041,3 +1041,128 @@ fn default_rir_length_keeps_the_decay_down_to_minus_30_db() {
     eprintln!("{report}");
     assert!(q95 < -30.0, "default {default} s:{report}");
 }
+
+/// The largest change of `level` (dB) between neighbouring points of `ys`, and where.
+fn worst_step(ys: &[f64], level: impl Fn(f64) -> f64) -> (f64, f64, Vec<f64>) {
+    let lv: Vec<f64> = ys.iter().map(|&y| level(y)).collect();
+    let (d, y) = lv
+        .windows(2)
+        .zip(ys)
+        .map(|(w, &y)| ((w[1] - w[0]).abs(), y))
+        .fold((0.0, 0.0), |a, b| if b.0 > a.0 { b } else { a });
+    (d, y, lv)
+}
+
+#[test]
+fn level_is_continuous_around_a_convex_corner() {
+    // An L of two corridors, [0, 8] x [0, 2] and [6, 8] x [2, 8], whose inner corner at (6, 2)
+    // is convex seen from inside. Source in the first corridor; the receiver walks along
+    // x = 7 across the corner's shadow boundary (the line from the source through the corner
+    // meets x = 7 at y = 2.25). The direct sound must bend around the corner, not switch from
+    // free field to transmission through two walls.
+    let h = 2.6;
+    let walls = vec![
+        wall([0.0, 0.0], [8.0, 0.0], h, "plaster"),
+        wall([8.0, 0.0], [8.0, 8.0], h, "plaster"),
+        wall([8.0, 8.0], [6.0, 8.0], h, "plaster"),
+        wall([6.0, 8.0], [6.0, 2.0], h, "plaster"),
+        wall([6.0, 2.0], [0.0, 2.0], h, "plaster"),
+        wall([0.0, 2.0], [0.0, 0.0], h, "plaster"),
+    ];
+    let rooms = vec![
+        room("a", [0.0, 0.0], [8.0, 2.0]),
+        room("b", [6.0, 2.0], [8.0, 8.0]),
+    ];
+    let scene = Scene::new(
+        "ell",
+        "custom",
+        h,
+        "ceiling_plaster",
+        walls,
+        vec![],
+        vec![],
+        rooms,
+        vec![],
+    )
+    .unwrap();
+    let cfg = AudioConfig {
+        rays: 0,
+        ism_order: 0,
+        rir_seconds: 0.1,
+        ..AudioConfig::default()
+    };
+    let src = [2.0, 1.0, 1.5];
+    let level = |y: f64| {
+        let h = rir_points(&scene, &cfg, src, [7.0, y, 1.5], None).unwrap();
+        10.0 * energy(&h[0]).log10()
+    };
+    let ys: Vec<f64> = (0..=60).map(|i| 1.95 + 0.01 * f64::from(i)).collect();
+    let (worst, at, lv) = worst_step(&ys, level);
+    assert!(
+        worst < 1.0,
+        "level jumps {worst:.2} dB between y = {at:.2} and {:.2} m",
+        at + 0.01
+    );
+    // It falls into the corner's shadow: 0.3 m past the boundary well below the lit side,
+    // and far above transmission through the walls (40 dB).
+    assert!(lv[0] > lv[60] + 6.0, "{:.1} vs {:.1} dB", lv[0], lv[60]);
+    assert!(lv[60] > lv[0] - 30.0, "{:.1} vs {:.1} dB", lv[0], lv[60]);
+}
+
+#[test]
+fn transmitted_sound_is_continuous_past_a_jamb_on_its_way_through_a_wall() {
+    // Three rooms in a row: a door in the divider at x = 4 (y in [1.5, 2.5]), a solid divider
+    // at x = 8. The line from the source through the jamb at (4, 1.5) goes on through the
+    // solid wall; 1 mm either side of the jamb it crosses one wall or two, and no diffracted
+    // path carries that boundary (the way around the jamb is through the solid wall too).
+    let h = 2.8;
+    let walls = vec![
+        wall([0.0, 0.0], [12.0, 0.0], h, "plaster"),
+        wall([12.0, 0.0], [12.0, 4.0], h, "plaster"),
+        wall([12.0, 4.0], [0.0, 4.0], h, "plaster"),
+        wall([0.0, 4.0], [0.0, 0.0], h, "plaster"),
+        wall([4.0, 0.0], [4.0, 1.5], h, "plaster"),
+        wall([4.0, 2.5], [4.0, 4.0], h, "plaster"),
+        wall([8.0, 0.0], [8.0, 4.0], h, "plaster"),
+    ];
+    let scene = Scene::new(
+        "row",
+        "custom",
+        h,
+        "ceiling_plaster",
+        walls,
+        vec![Opening {
+            a: [4.0, 1.5],
+            b: [4.0, 2.5],
+            height: 2.1,
+            material: "wood".into(),
+        }],
+        vec![],
+        vec![
+            room("a", [0.0, 0.0], [4.0, 4.0]),
+            room("b", [4.0, 0.0], [8.0, 4.0]),
+            room("c", [8.0, 0.0], [12.0, 4.0]),
+        ],
+        vec![],
+    )
+    .unwrap();
+    let cfg = AudioConfig {
+        rays: 0,
+        ism_order: 0,
+        rir_seconds: 0.1,
+        ..AudioConfig::default()
+    };
+    // Source (2, 1), jamb (4, 1.5): the line meets x = 10 at y = 3.
+    let src = [2.0, 1.0, 1.5];
+    let level = |y: f64| {
+        let h = rir_points(&scene, &cfg, src, [10.0, y, 1.5], None).unwrap();
+        10.0 * energy(&h[0]).log10()
+    };
+    let ys: Vec<f64> = (0..=20).map(|i| 2.99 + 0.001 * f64::from(i)).collect();
+    let (worst, at, _) = worst_step(&ys, level);
+    assert!(
+        worst < 1.0,
+        "level jumps {worst:.2} dB between y = {at:.3} and {:.3} m",
+        at + 0.001
+    );
+}
