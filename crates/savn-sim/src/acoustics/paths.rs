@@ -206,7 +206,10 @@ impl Geometry {
         for (p, mid, top) in convex_corners(scene) {
             let at = geom::add(p, geom::scale(mid, EDGE_INSET));
             // A corner seen only from outside the scene (the shell's) diffracts nothing.
-            if !rooms.iter().any(|(lo, hi, _)| geom::point_in_rect(at, *lo, *hi)) {
+            if !rooms
+                .iter()
+                .any(|(lo, hi, _)| geom::point_in_rect(at, *lo, *hi))
+            {
                 continue;
             }
             edges.push(at);
@@ -687,7 +690,11 @@ fn convex_corners(scene: &Scene) -> Vec<(P2, P2, f64)> {
         let n = angles.len();
         let (gap, lo) = (0..n)
             .map(|i| {
-                let hi = if i + 1 < n { angles[i + 1] } else { angles[0] + TAU };
+                let hi = if i + 1 < n {
+                    angles[i + 1]
+                } else {
+                    angles[0] + TAU
+                };
                 (hi - angles[i], angles[i])
             })
             .fold((0.0, 0.0), |b, g| if g.0 > b.0 { g } else { b });
