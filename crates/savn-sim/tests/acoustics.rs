@@ -696,16 +696,19 @@ fn occluded_pairs_do_not_change_when_shifted_by_a_millimetre() {
         bad.len(),
         bad[..bad.len().min(20)].join("\n")
     );
-    // Early energy: the leaks are gone, and junctions (a reflection point right under a wall
-    // or at a T, a reflection at a wall end, a direct path through a junction) read the mean
-    // of their sides. What remains are junctions whose two sides differ in the model itself
-    // (a leg bent around an edge on one side, lost on the other; a transmitted path through a
-    // jamb or a corner with no diffracted path; a corner path pruned from the image tree on
-    // one side), where a 1 mm move still switches a path. Measured on these 8 scenes: 0.98 % of
-    // pairs >= 1 dB and 0.40 % >= 3 dB (2.1 % and 1.0 % before the junction rules; issue 9
-    // found 18.6 % > 3 dB on the old engine): not yet the < 1 dB for every pair the issue asks.
+    // Early energy: the leaks are gone; junctions (a reflection point right under a wall or at
+    // a T, a reflection at a wall end, a direct path through a junction) read the mean of their
+    // sides; a floor or ceiling point next to a wall between its legs has a 5 cm footprint;
+    // convex corners diffract; a leg bends around the nearest edge it can; a free end on the
+    // way through other walls blends. What remains are junctions whose sides still differ in
+    // the model (a reflection on the closed face of a corner, a wall seen only past a jamb
+    // pruned from the image tree, a T junction point on two panels), where a millimetre still
+    // switches a path. Measured on these 8 scenes: 0.55 % of pairs >= 1 dB and 0.21 % >= 3 dB
+    // (0.98 % / 0.40 % before the footprint and corners, 2.1 % / 1.0 % before the junction
+    // rules; issue 9 found 18.6 % > 3 dB on the old engine): not yet the < 1 dB for every pair
+    // the issue asks.
     assert!(
-        f1 < 0.012 && f3 < 0.005,
+        f1 < 0.007 && f3 < 0.003,
         "early energy of {pairs} occluded pairs: {f1:.4} differ by >= 1 dB, {f3:.4} by >= 3 dB"
     );
 }

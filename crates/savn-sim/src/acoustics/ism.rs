@@ -3,24 +3,21 @@
 //! validated per receiver by backtracing: each reflection point must lie on its surface and
 //! every segment of the path must be free of walls, lintels and furniture.
 //!
-//! Pruning (necessary conditions only, so no valid path is lost): a wall is reflected first only
-//! if the source sees some sample point of it, and a wall follows another only if some sample
-//! points of the two see each other; images farther than the RIR length are dropped.
+//! Pruning: a wall is reflected first only if the source sees some sample point of it, and a
+//! wall follows another only if some sample points of the two see each other; images farther
+//! than the RIR length are dropped. These are necessary conditions for paths of straight legs;
+//! a leg bent around an edge (`Geometry::leg`) can reach a wall seen only past a jamb, and such
+//! paths are lost (counting those walls too costs about 30 % more per receiver for a handful of
+//! paths; see docs/acoustics.md).
 
 use crate::scene::geom::{self, P2};
 use crate::scene::NUM_BANDS;
 
 use super::paths::{
     air_gain, apply_edge, dist3, sub3, unit, xy, Arrival, Geometry, JUNCTION_NUDGE, LEG_SHADOW_MAX,
-    ON_PANEL_EPS, P3,
+    ON_PANEL_EPS, P3, SPOT_HALF_WIDTH,
 };
 
-/// Half-width (metres) of the footprint given a floor or ceiling reflection next to a wall that
-/// runs between its two legs (see [`ImageTree::spot_energy`]). A reflection's footprint is at
-/// least its first Fresnel zone, sqrt(lambda d1 d2 / (d1 + d2)): over 0.25 m at 8 kHz for legs
-/// of 3 m, 0.1 m for legs of 0.5 m. 5 cm understates it in every band and for every path in a
-/// room, so the blend only smooths what the point model makes a step.
-pub const SPOT_HALF_WIDTH: f64 = 0.05;
 use super::{MIN_DISTANCE, SPEED_OF_SOUND};
 
 /// A reflecting surface.
@@ -253,6 +250,11 @@ impl ImageTree {
         chain: &[u32],
         receiver: P3,
     ) -> Option<(usize, [P2; 2], f64)> {
+        let floor_or_ceiling =
+            |&m: &u32| !matches!(self.images[m as usize].refl, Reflector::Wall(_));
+        if !chain.iter().any(floor_or_ceiling) {
+            return None;
+        }
         let mut pts: Vec<P3> = Vec::with_capacity(chain.len() + 2);
         pts.push(receiver);
         let mut cur = receiver;
@@ -291,17 +293,19 @@ impl ImageTree {
             }
             let (prev, p, next) = (xy(pts[step]), pts[step + 1], xy(pts[step + 2]));
             let (mut best, mut on_line): (Option<(f64, P2)>, usize) = (None, 0);
-            for w in &g.panels {
+            for &i in g.panels_near(xy(p)) {
+                let (w, n) = (&g.panels[i as usize], g.normals[i as usize]);
                 if p[2] < w.z0 - ON_PANEL_EPS || p[2] > w.z1 + ON_PANEL_EPS {
                     continue;
                 }
-                let d = geom::sub(w.b, w.a);
-                let len = geom::norm(d);
-                let n = [-d[1] / len, d[0] / len];
                 let side = |q: P2| geom::dot(geom::sub(q, w.a), n);
                 let sp = side(xy(p));
-                let u = geom::dot(geom::sub(xy(p), w.a), d) / (len * len);
-                if sp.abs() >= SPOT_HALF_WIDTH || !(0.0..=1.0).contains(&u) {
+                if sp.abs() >= SPOT_HALF_WIDTH {
+                    continue;
+                }
+                let d = geom::sub(w.b, w.a);
+                let u = geom::dot(geom::sub(xy(p), w.a), d) / geom::dot(d, d);
+                if !(0.0..=1.0).contains(&u) {
                     continue;
                 }
                 on_line += usize::from(sp.abs() <= ON_PANEL_EPS);

@@ -68,6 +68,11 @@ pub struct Arrival {
 pub struct Geometry {
     /// Walls (index i = scene wall i) followed by lintels above openings.
     pub panels: Vec<Panel>,
+    /// Unit plan normal of each panel, `(b - a)` turned a quarter to the left.
+    pub normals: Vec<P2>,
+    /// The panels within [`SPOT_HALF_WIDTH`] of each cell of a plan grid (for the footprint
+    /// of floor and ceiling reflections; [`Geometry::panels_near`]).
+    spot_grid: PanelGrid,
     pub num_walls: usize,
     pub boxes: Vec<BoxObstacle>,
     pub ceiling: f64,
@@ -233,7 +238,18 @@ impl Geometry {
                 })
             })
             .collect();
+        let normals = panels
+            .iter()
+            .map(|w| {
+                let d = geom::sub(w.b, w.a);
+                let len = geom::norm(d).max(1e-12);
+                [-d[1] / len, d[0] / len]
+            })
+            .collect();
+        let spot_grid = PanelGrid::new(&panels, SPOT_HALF_WIDTH);
         Geometry {
+            spot_grid,
+            normals,
             panels,
             num_walls,
             boxes,
@@ -249,6 +265,12 @@ impl Geometry {
             transmission_db: table.iter().map(|m| m.transmission_db).collect(),
             rooms,
         }
+    }
+
+    /// Indices of the panels that may lie within [`SPOT_HALF_WIDTH`] of the plan point `p`
+    /// (a superset: every panel that does is among them).
+    pub fn panels_near(&self, p: P2) -> &[u32] {
+        self.spot_grid.near(p)
     }
 
     /// Floor material at plan point `p` (the first room containing it), if inside a room.
@@ -299,7 +321,21 @@ impl Geometry {
     /// Whether any furniture box blocks the open segment p-q.
     pub fn box_blocks(&self, p: P3, q: P3) -> bool {
         let d = geom::sub(xy(q), xy(p));
+        let low = p[2].min(q[2]);
+        let (lo, hi) = (
+            [p[0].min(q[0]), p[1].min(q[1])],
+            [p[0].max(q[0]), p[1].max(q[1])],
+        );
         self.boxes.iter().any(|b| {
+            // The segment runs above the box, or its plan bounds miss the footprint.
+            if low >= b.height
+                || hi[0] < b.min[0]
+                || lo[0] > b.max[0]
+                || hi[1] < b.min[1]
+                || lo[1] > b.max[1]
+            {
+                return false;
+            }
             let (t0, t1) = if geom::norm(d) < 1e-12 {
                 if geom::point_in_rect(xy(p), b.min, b.max) {
                     (0.0, 1.0)
@@ -578,8 +614,9 @@ impl Geometry {
     /// side, passes no edge there).
     fn nearest_lit_edge(&self, p: P3, q: P3, skip: [usize; 2]) -> Option<f64> {
         let mut best: Option<f64> = None;
+        let reach = detour_reach(p, q, LIT_MAX);
         for k in 0..self.apexes.len() {
-            if skip.contains(&k) {
+            if skip.contains(&k) || !reach(self.apexes[k]) {
                 continue;
             }
             let (delta, v) = self.edge_detour(p, q, k);
@@ -627,8 +664,9 @@ impl Geometry {
         // about the same detour (the two jambs of a door), a millimetre must not switch the
         // leg from one it can bend around to one it cannot.
         let mut best: Option<f64> = None;
+        let reach = detour_reach(p, q, LEG_SHADOW_MAX);
         for k in 0..self.apexes.len() {
-            if skip.contains(&k) {
+            if skip.contains(&k) || !reach(self.apexes[k]) {
                 continue;
             }
             let (delta, v) = self.edge_detour(p, q, k);
@@ -645,6 +683,99 @@ impl Geometry {
         };
         apply_edge(delta, true, gain);
         true
+    }
+}
+
+/// Half-width (metres) of the footprint given a floor or ceiling reflection next to a wall that
+/// runs between its two legs (see `ImageTree::spot_energy`). A reflection's footprint is at
+/// least its first Fresnel zone, sqrt(lambda d1 d2 / (d1 + d2)): over 0.25 m at 8 kHz for legs
+/// of 3 m, 0.1 m for legs of 0.5 m. 5 cm understates it in every band and for every path in a
+/// room, so the blend only smooths what the point model makes a step.
+pub const SPOT_HALF_WIDTH: f64 = 0.05;
+
+/// Panels binned by a uniform plan grid of 0.5 m cells: each cell lists the panels whose plan
+/// bounds, grown by a margin, overlap it.
+#[derive(Clone, Debug)]
+struct PanelGrid {
+    origin: P2,
+    nx: usize,
+    ny: usize,
+    cells: Vec<Vec<u32>>,
+}
+
+const GRID_CELL: f64 = 0.5;
+
+impl PanelGrid {
+    fn new(panels: &[Panel], margin: f64) -> PanelGrid {
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for w in panels {
+            for k in 0..2 {
+                lo[k] = lo[k].min(w.a[k].min(w.b[k]) - margin);
+                hi[k] = hi[k].max(w.a[k].max(w.b[k]) + margin);
+            }
+        }
+        if panels.is_empty() {
+            (lo, hi) = ([0.0; 2], [0.0; 2]);
+        }
+        let n = |k: usize| (((hi[k] - lo[k]) / GRID_CELL).floor() as usize + 1).min(4096);
+        let (nx, ny) = (n(0), n(1));
+        let mut cells = vec![Vec::new(); nx * ny];
+        let cell = |v: f64, k: usize, n: usize| {
+            (((v - lo[k]) / GRID_CELL).floor().max(0.0) as usize).min(n - 1)
+        };
+        for (i, w) in panels.iter().enumerate() {
+            let (x0, x1) = (w.a[0].min(w.b[0]) - margin, w.a[0].max(w.b[0]) + margin);
+            let (y0, y1) = (w.a[1].min(w.b[1]) - margin, w.a[1].max(w.b[1]) + margin);
+            for cy in cell(y0, 1, ny)..=cell(y1, 1, ny) {
+                for cx in cell(x0, 0, nx)..=cell(x1, 0, nx) {
+                    cells[cy * nx + cx].push(i as u32);
+                }
+            }
+        }
+        PanelGrid {
+            origin: lo,
+            nx,
+            ny,
+            cells,
+        }
+    }
+
+    fn near(&self, p: P2) -> &[u32] {
+        let (fx, fy) = (
+            (p[0] - self.origin[0]) / GRID_CELL,
+            (p[1] - self.origin[1]) / GRID_CELL,
+        );
+        if !(fx >= 0.0 && fy >= 0.0) {
+            return &[];
+        }
+        let (cx, cy) = (fx as usize, fy as usize);
+        if cx >= self.nx || cy >= self.ny {
+            return &[];
+        }
+        &self.cells[cy * self.nx + cx]
+    }
+}
+
+/// A cheap necessary test for an edge's detour to stay below `max` on the segment p-q: the
+/// points with |p v| + |v q| < |p q| + max fill an ellipsoid of semi-minor axis
+/// b = sqrt(max (2 |p q| + max)) / 2 around the segment, none farther than b from it, and an
+/// edge's plan distance from the segment's plan is at most its 3-D distance. Returns a test
+/// of plan points (true: the detour may be below `max`).
+fn detour_reach(p: P3, q: P3, max: f64) -> impl Fn(P2) -> bool {
+    let len = dist3(p, q);
+    // 1e-9 of slack for rounding at the boundary.
+    let b2 = max * (2.0 * len + max) / 4.0 * (1.0 + 1e-9) + 1e-12;
+    let (a, d) = (xy(p), geom::sub(xy(q), xy(p)));
+    let dd = geom::dot(d, d);
+    move |e: P2| {
+        let w = geom::sub(e, a);
+        let t = if dd > 0.0 {
+            (geom::dot(w, d) / dd).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let r = geom::sub(w, geom::scale(d, t));
+        geom::dot(r, r) <= b2
     }
 }
 
@@ -965,6 +1096,62 @@ mod tests {
         assert!(maekawa_db(0.1, 1000.0) > maekawa_db(0.01, 1000.0));
         assert!(maekawa_db(0.1, 4000.0) > maekawa_db(0.1, 250.0));
         assert!(maekawa_db(100.0, 8000.0) <= MAX_DIFFRACTION_DB);
+    }
+
+    #[test]
+    fn detour_reach_never_rejects_a_short_detour() {
+        // Any point v whose detour |p v| + |v q| - |p q| is below `max` must pass the plan test
+        // (pseudo-random segments, points and heights, many near the boundary).
+        let mut x = 0x2545_F491_4F6C_DD1Du64;
+        let mut rnd = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut short, mut rejected) = (0, 0);
+        for _ in 0..200_000 {
+            let p = [8.0 * rnd(), 8.0 * rnd(), 3.0 * rnd()];
+            let q = [8.0 * rnd(), 8.0 * rnd(), 3.0 * rnd()];
+            let max = [LIT_MAX, LEG_SHADOW_MAX][usize::from(rnd() < 0.5)];
+            let t = rnd();
+            let mid = [p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])];
+            let r = 2.0 * rnd();
+            let phi = std::f64::consts::TAU * rnd();
+            let v = [mid[0] + r * phi.cos(), mid[1] + r * phi.sin(), 3.0 * rnd()];
+            let delta = dist3(p, v) + dist3(v, q) - dist3(p, q);
+            let reach = detour_reach(p, q, max)(xy(v));
+            if delta < max {
+                short += 1;
+                assert!(
+                    reach,
+                    "p {p:?} q {q:?} v {v:?}: detour {delta} < {max} rejected"
+                );
+            } else if !reach {
+                rejected += 1;
+            }
+        }
+        // And it rejects something: the test is not vacuous.
+        assert!(
+            short > 10_000 && rejected > 10_000,
+            "{short} short, {rejected} rejected"
+        );
+    }
+
+    #[test]
+    fn panel_grid_lists_every_panel_near_a_point() {
+        let s = Scene::shoebox(6.0, 5.0, 3.0, 0.2, 0.0).unwrap();
+        let g = Geometry::new(&s);
+        for i in 0..=120 {
+            for j in 0..=100 {
+                let p = [-0.1 + 0.05 * f64::from(i), -0.1 + 0.05 * f64::from(j)];
+                for (k, w) in g.panels.iter().enumerate() {
+                    if geom::point_segment_dist(p, w.a, w.b) < SPOT_HALF_WIDTH {
+                        assert!(g.panels_near(p).contains(&(k as u32)), "{p:?} panel {k}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]
