@@ -756,30 +756,13 @@ fn level_is_continuous_across_the_shadow_boundary_of_a_jamb() {
     // Source in room a; the receiver walks along x = 6 across the shadow boundary of the jamb
     // at (4, 1.5) (the line from the source through the jamb meets x = 6 at y = 1.0).
     let scene = door_scene(true);
-    let cfg = AudioConfig {
-        rays: 0,
-        ism_order: 0,
-        rir_seconds: 0.1,
-        ..AudioConfig::default()
-    };
     let src = [2.0, 2.0, 1.5];
-    let level = |y: f64| {
-        let h = rir_points(&scene, &cfg, src, [6.0, y, 1.5], None).unwrap();
-        10.0 * energy(&h[0]).log10()
-    };
     let ys: Vec<f64> = (0..=60).map(|i| 0.7 + 0.01 * f64::from(i)).collect();
-    let lv: Vec<f64> = ys.iter().map(|&y| level(y)).collect();
-    let worst = lv
-        .windows(2)
-        .zip(&ys)
-        .map(|(w, &y)| ((w[1] - w[0]).abs(), y))
-        .fold((0.0, 0.0), |a, b| if b.0 > a.0 { b } else { a });
+    let (worst, at, lv) = worst_step(&ys, |y| direct_level_db(&scene, src, [6.0, y, 1.5]));
     assert!(
-        worst.0 < 1.0,
-        "level jumps {:.2} dB between y = {:.2} and {:.2} m",
-        worst.0,
-        worst.1,
-        worst.1 + 0.01
+        worst < 1.0,
+        "level jumps {worst:.2} dB between y = {at:.2} and {:.2} m",
+        at + 0.01
     );
     // And it still falls into the shadow: well below the lit side.
     assert!(lv[0] < lv[60] - 6.0, "{:.1} vs {:.1} dB", lv[0], lv[60]);
@@ -1045,6 +1028,41 @@ fn default_rir_length_keeps_the_decay_down_to_minus_30_db() {
     assert!(q95 < -30.0, "default {default} s:{report}");
 }
 
+/// Energy (dB) of the direct part of the RIR from `src` at `rcv`: the direct, transmitted and
+/// diffracted sound, no image sources, no tail.
+fn direct_level_db(scene: &Scene, src: [f64; 3], rcv: [f64; 3]) -> f64 {
+    let cfg = AudioConfig {
+        rays: 0,
+        ism_order: 0,
+        rir_seconds: 0.1,
+        ..AudioConfig::default()
+    };
+    let h = rir_points(scene, &cfg, src, rcv, None).unwrap();
+    10.0 * energy(&h[0]).log10()
+}
+
+/// A scene of plaster walls under a plaster ceiling, no furniture.
+fn custom_scene(
+    name: &str,
+    h: f64,
+    walls: Vec<Wall>,
+    openings: Vec<Opening>,
+    rooms: Vec<Room>,
+) -> Scene {
+    Scene::new(
+        name,
+        "custom",
+        h,
+        "ceiling_plaster",
+        walls,
+        openings,
+        vec![],
+        rooms,
+        vec![],
+    )
+    .unwrap()
+}
+
 /// The largest change of `level` (dB) between neighbouring points of `ys`, and where.
 fn worst_step(ys: &[f64], level: impl Fn(f64) -> f64) -> (f64, f64, Vec<f64>) {
     let lv: Vec<f64> = ys.iter().map(|&y| level(y)).collect();
@@ -1076,31 +1094,10 @@ fn level_is_continuous_around_a_convex_corner() {
         room("a", [0.0, 0.0], [8.0, 2.0]),
         room("b", [6.0, 2.0], [8.0, 8.0]),
     ];
-    let scene = Scene::new(
-        "ell",
-        "custom",
-        h,
-        "ceiling_plaster",
-        walls,
-        vec![],
-        vec![],
-        rooms,
-        vec![],
-    )
-    .unwrap();
-    let cfg = AudioConfig {
-        rays: 0,
-        ism_order: 0,
-        rir_seconds: 0.1,
-        ..AudioConfig::default()
-    };
+    let scene = custom_scene("ell", h, walls, vec![], rooms);
     let src = [2.0, 1.0, 1.5];
-    let level = |y: f64| {
-        let h = rir_points(&scene, &cfg, src, [7.0, y, 1.5], None).unwrap();
-        10.0 * energy(&h[0]).log10()
-    };
     let ys: Vec<f64> = (0..=60).map(|i| 1.95 + 0.01 * f64::from(i)).collect();
-    let (worst, at, lv) = worst_step(&ys, level);
+    let (worst, at, lv) = worst_step(&ys, |y| direct_level_db(&scene, src, [7.0, y, 1.5]));
     assert!(
         worst < 1.0,
         "level jumps {worst:.2} dB between y = {at:.2} and {:.2} m",
@@ -1128,11 +1125,9 @@ fn transmitted_sound_is_continuous_past_a_jamb_on_its_way_through_a_wall() {
         wall([4.0, 2.5], [4.0, 4.0], h, "plaster"),
         wall([8.0, 0.0], [8.0, 4.0], h, "plaster"),
     ];
-    let scene = Scene::new(
+    let scene = custom_scene(
         "row",
-        "custom",
         h,
-        "ceiling_plaster",
         walls,
         vec![Opening {
             a: [4.0, 1.5],
@@ -1140,29 +1135,16 @@ fn transmitted_sound_is_continuous_past_a_jamb_on_its_way_through_a_wall() {
             height: 2.1,
             material: "wood".into(),
         }],
-        vec![],
         vec![
             room("a", [0.0, 0.0], [4.0, 4.0]),
             room("b", [4.0, 0.0], [8.0, 4.0]),
             room("c", [8.0, 0.0], [12.0, 4.0]),
         ],
-        vec![],
-    )
-    .unwrap();
-    let cfg = AudioConfig {
-        rays: 0,
-        ism_order: 0,
-        rir_seconds: 0.1,
-        ..AudioConfig::default()
-    };
+    );
     // Source (2, 1), jamb (4, 1.5): the line meets x = 10 at y = 3.
     let src = [2.0, 1.0, 1.5];
-    let level = |y: f64| {
-        let h = rir_points(&scene, &cfg, src, [10.0, y, 1.5], None).unwrap();
-        10.0 * energy(&h[0]).log10()
-    };
     let ys: Vec<f64> = (0..=20).map(|i| 2.99 + 0.001 * f64::from(i)).collect();
-    let (worst, at, _) = worst_step(&ys, level);
+    let (worst, at, _) = worst_step(&ys, |y| direct_level_db(&scene, src, [10.0, y, 1.5]));
     assert!(
         worst < 1.0,
         "level jumps {worst:.2} dB between y = {at:.3} and {:.3} m",

@@ -260,29 +260,7 @@ impl ImageTree {
         let mut cur = receiver;
         for &m in chain {
             let im = &self.images[m as usize];
-            let t = match im.refl {
-                Reflector::Wall(j) => {
-                    let w = &g.panels[j as usize];
-                    let (r, sv) = (geom::sub(xy(im.pos), xy(cur)), geom::sub(w.b, w.a));
-                    let den = geom::cross(r, sv);
-                    if den.abs() < 1e-12 {
-                        return None;
-                    }
-                    geom::cross(geom::sub(w.a, xy(cur)), sv) / den
-                }
-                Reflector::Floor | Reflector::Ceiling => {
-                    let plane = if im.refl == Reflector::Floor {
-                        0.0
-                    } else {
-                        g.ceiling
-                    };
-                    let den = im.pos[2] - cur[2];
-                    if den.abs() < 1e-12 {
-                        return None;
-                    }
-                    (plane - cur[2]) / den
-                }
-            };
+            let (t, _) = crossing(g, im, cur)?;
             cur = lerp3(cur, im.pos, t);
             pts.push(cur);
         }
@@ -375,14 +353,8 @@ impl ImageTree {
             let (hit, mat) = match im.refl {
                 Reflector::Wall(j) => {
                     let w = &g.panels[j as usize];
-                    // Crossing of the backtraced segment with the wall's line.
-                    let (r, sv) = (geom::sub(xy(im.pos), xy(cur)), geom::sub(w.b, w.a));
-                    let den = geom::cross(r, sv);
-                    if den.abs() < 1e-12 {
-                        return None;
-                    }
-                    let qp = geom::sub(w.a, xy(cur));
-                    let (t, u) = (geom::cross(qp, sv) / den, geom::cross(qp, r) / den);
+                    let sv = geom::sub(w.b, w.a);
+                    let (t, u) = crossing(g, im, cur)?;
                     if !t_ok(t) {
                         return None;
                     }
@@ -427,16 +399,7 @@ impl ImageTree {
                     (shift(h), w.material)
                 }
                 Reflector::Floor | Reflector::Ceiling => {
-                    let plane = if im.refl == Reflector::Floor {
-                        0.0
-                    } else {
-                        g.ceiling
-                    };
-                    let den = im.pos[2] - cur[2];
-                    if den.abs() < 1e-12 {
-                        return None;
-                    }
-                    let t = (plane - cur[2]) / den;
+                    let (t, _) = crossing(g, im, cur)?;
                     if !t_ok(t) {
                         return None;
                     }
@@ -535,6 +498,36 @@ impl ImageTree {
             }
         }
         any.then_some(sum)
+    }
+}
+
+/// Where the backtraced segment from `cur` towards image `im` meets its reflector: the
+/// segment's parameter t and, for a wall, the parameter u along the wall from `a` to `b` (0
+/// for the floor and the ceiling); None when the segment runs parallel to it.
+fn crossing(g: &Geometry, im: &Image, cur: P3) -> Option<(f64, f64)> {
+    match im.refl {
+        Reflector::Wall(j) => {
+            let w = &g.panels[j as usize];
+            let (r, sv) = (geom::sub(xy(im.pos), xy(cur)), geom::sub(w.b, w.a));
+            let den = geom::cross(r, sv);
+            if den.abs() < 1e-12 {
+                return None;
+            }
+            let qp = geom::sub(w.a, xy(cur));
+            Some((geom::cross(qp, sv) / den, geom::cross(qp, r) / den))
+        }
+        Reflector::Floor | Reflector::Ceiling => {
+            let plane = if im.refl == Reflector::Floor {
+                0.0
+            } else {
+                g.ceiling
+            };
+            let den = im.pos[2] - cur[2];
+            if den.abs() < 1e-12 {
+                return None;
+            }
+            Some(((plane - cur[2]) / den, 0.0))
+        }
     }
 }
 
