@@ -852,7 +852,7 @@ pub fn apply_edge(delta: f64, shadow: bool, gain: &mut [f64; NUM_BANDS]) {
         return;
     }
     for (b, g) in gain.iter_mut().enumerate() {
-        *g *= fade * db_to_gain(-edge_db(delta, shadow, BANDS_HZ[b]));
+        *g *= fade * edge_gain(delta, shadow, BANDS_HZ[b]);
     }
 }
 
@@ -877,6 +877,28 @@ pub fn edge_db(delta: f64, shadow: bool, f: f64) -> f64 {
         0.0
     } else {
         (5.0 + 20.0 * (x / x.tan()).log10()).max(0.0)
+    }
+}
+
+/// The amplitude factor of [`edge_db`], 10^(-edge_db / 20), without its logarithm and power:
+/// 10^(-1/4) tanh(x) / x in the shadow (at least the cap's 10^(-25/20)), 10^(-1/4) tan(x) / x on
+/// the lit side (at most 1). The hot loop of the image sources calls it per band and leg.
+pub fn edge_gain(delta: f64, shadow: bool, f: f64) -> f64 {
+    // 10^(-5/20): the 5 dB of both sides at the boundary.
+    const AT_BOUNDARY: f64 = 0.562_341_325_190_349_1;
+    // 10^(-MAX_DIFFRACTION_DB / 20), the 25 dB cap.
+    const AT_CAP: f64 = 0.056_234_132_519_034_91;
+    let n = 2.0 * delta.max(0.0) * f / SPEED_OF_SOUND;
+    let x = (2.0 * std::f64::consts::PI * n).sqrt();
+    if x < 1e-6 {
+        return AT_BOUNDARY;
+    }
+    if shadow {
+        (AT_BOUNDARY * x.tanh() / x).max(AT_CAP)
+    } else if x >= 1.2 {
+        1.0
+    } else {
+        (AT_BOUNDARY * x.tan() / x).min(1.0)
     }
 }
 
@@ -989,7 +1011,7 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
             if let Some(top) = g.box_top(s, receiver) {
                 let delta = dist3(s, top) + dist3(top, receiver) - dist3(s, receiver);
                 for (b, v) in gain.iter_mut().enumerate() {
-                    *v *= db_to_gain(-edge_db(delta, true, BANDS_HZ[b]));
+                    *v *= edge_gain(delta, true, BANDS_HZ[b]);
                 }
             }
         } else {
@@ -1039,7 +1061,7 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
     for w in pts.windows(3) {
         let delta = geom::dist(w[0], w[1]) + geom::dist(w[1], w[2]) - geom::dist(w[0], w[2]);
         for (b, v) in gain.iter_mut().enumerate() {
-            *v *= db_to_gain(-edge_db(delta, true, BANDS_HZ[b]));
+            *v *= edge_gain(delta, true, BANDS_HZ[b]);
         }
     }
     // Each leg also passes other edges on their lit side (a leg that grazes the next edge is
@@ -1096,6 +1118,25 @@ mod tests {
         assert!(maekawa_db(0.1, 1000.0) > maekawa_db(0.01, 1000.0));
         assert!(maekawa_db(0.1, 4000.0) > maekawa_db(0.1, 250.0));
         assert!(maekawa_db(100.0, 8000.0) <= MAX_DIFFRACTION_DB);
+    }
+
+    #[test]
+    fn edge_gain_is_the_gain_of_edge_db() {
+        for shadow in [false, true] {
+            for i in 0..4000 {
+                let delta = 1e-7 * 1.005f64.powi(i);
+                for f in BANDS_HZ {
+                    let (a, b) = (
+                        edge_gain(delta, shadow, f),
+                        db_to_gain(-edge_db(delta, shadow, f)),
+                    );
+                    assert!(
+                        (a - b).abs() <= 1e-12 * b,
+                        "{delta} {shadow} {f}: {a} vs {b}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
