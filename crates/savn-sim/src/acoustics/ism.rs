@@ -180,6 +180,7 @@ impl ImageTree {
     pub fn arrivals(&self, g: &Geometry, receiver: P3, out: &mut Vec<Arrival>) {
         let mut chain: Vec<u32> = Vec::with_capacity(8);
         let mut pts: Vec<(P3, usize)> = Vec::with_capacity(10);
+        let mut unfolded: Vec<P3> = Vec::with_capacity(10);
         for k in 0..self.images.len() {
             chain.clear();
             let mut c = k as u32;
@@ -187,7 +188,8 @@ impl ImageTree {
                 chain.push(c);
                 c = self.images[c as usize].parent;
             }
-            let Some(energy) = self.spot_energy(g, &chain, receiver, &mut pts) else {
+            let Some(energy) = self.spot_energy(g, &chain, receiver, &mut pts, &mut unfolded)
+            else {
                 continue;
             };
             let last = &self.images[k];
@@ -220,8 +222,10 @@ impl ImageTree {
         chain: &[u32],
         receiver: P3,
         pts: &mut Vec<(P3, usize)>,
+        unfolded: &mut Vec<P3>,
     ) -> Option<[f64; NUM_BANDS]> {
-        let Some((step, [here_at, there_at], here_share)) = self.spot_split(g, chain, receiver)
+        let Some((step, [here_at, there_at], here_share)) =
+            self.spot_split(g, chain, receiver, unfolded)
         else {
             return self.path_energy(g, chain, receiver, &[], pts);
         };
@@ -243,19 +247,20 @@ impl ImageTree {
     /// [`SPOT_HALF_WIDTH`] of a panel whose line runs between the point's two neighbours on the
     /// path: its chain step, the plan offsets of the point's two traces (none and the mirror
     /// image across the nearest such panel's line; on the line, either side of it) and the
-    /// share of the first. Pure geometry, no visibility tests.
+    /// share of the first. Pure geometry, no visibility tests; `pts` is scratch space.
     fn spot_split(
         &self,
         g: &Geometry,
         chain: &[u32],
         receiver: P3,
+        pts: &mut Vec<P3>,
     ) -> Option<(usize, [P2; 2], f64)> {
         let floor_or_ceiling =
             |&m: &u32| !matches!(self.images[m as usize].refl, Reflector::Wall(_));
         if !chain.iter().any(floor_or_ceiling) {
             return None;
         }
-        let mut pts: Vec<P3> = Vec::with_capacity(chain.len() + 2);
+        pts.clear();
         pts.push(receiver);
         let mut cur = receiver;
         for &m in chain {

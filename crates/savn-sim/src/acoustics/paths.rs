@@ -84,10 +84,11 @@ pub struct Geometry {
     /// the floor up to `apex_top[k]`: path lengths and detours are measured to it.
     pub apexes: Vec<P2>,
     pub apex_top: Vec<f64>,
-    /// Whether diffraction point k is a convex corner (two walls meeting at an angle, seen
-    /// from the side where the open angle exceeds a half turn) rather than a jamb or a free
-    /// end: a corner diffracts only the paths that pass it on its open side.
-    pub corner: Vec<bool>,
+    /// For a diffraction point k that is a convex corner (two walls meeting at an angle, seen
+    /// from the side where the open angle exceeds a half turn) rather than a jamb or a free end,
+    /// the unit bisector of its open angle: a corner diffracts only the paths that pass it on
+    /// its open side.
+    pub corner_open: Vec<Option<P2>>,
     /// Per wall, the diffraction edge at its end `a` and at its end `b`, if that end is one (a
     /// jamb, a free end, a convex corner), and the face it diffracts for: 0 both (a jamb or a
     /// free end), otherwise the sign of `cross(b - a, p - a)` of the points `p` on the corner's
@@ -206,8 +207,7 @@ impl Geometry {
             .enumerate()
             .map(|(i, r)| (r.min, r.max, scene.room_floor_material_index(i)))
             .collect();
-        let mut corner = vec![false; apexes.len()];
-        let mut corner_faces: Vec<(P2, P2)> = Vec::new();
+        let mut corner_open: Vec<Option<P2>> = vec![None; apexes.len()];
         for (p, mid, top) in convex_corners(scene) {
             let at = geom::add(p, geom::scale(mid, EDGE_INSET));
             // A corner seen only from outside the scene (the shell's) diffracts nothing.
@@ -220,8 +220,7 @@ impl Geometry {
             edges.push(at);
             apexes.push(p);
             apex_top.push(top);
-            corner.push(true);
-            corner_faces.push((p, mid));
+            corner_open.push(Some(mid));
         }
         let wall_apex = scene
             .walls
@@ -229,10 +228,9 @@ impl Geometry {
             .map(|w| {
                 [w.a, w.b].map(|end| {
                     let k = apexes.iter().position(|&e| near(e, end))?;
-                    if !corner[k] {
+                    let Some(mid) = corner_open[k] else {
                         return Some((k, 0));
-                    }
-                    let (_, mid) = corner_faces[k - (apexes.len() - corner_faces.len())];
+                    };
                     let side = geom::cross(geom::sub(w.b, w.a), mid);
                     Some((k, if side > 0.0 { 1 } else { -1 }))
                 })
@@ -258,7 +256,7 @@ impl Geometry {
             edges,
             apexes,
             apex_top,
-            corner,
+            corner_open,
             wall_apex,
             absorption: table.iter().map(|m| m.absorption).collect(),
             scattering: table.iter().map(|m| m.scattering).collect(),
@@ -607,27 +605,30 @@ impl Geometry {
         (dist3(p, v) + dist3(v, q) - dist3(p, q), v)
     }
 
-    /// The detour of the nearest edge the unobstructed segment p-q passes on its lit side
-    /// within [`LIT_MAX`] (farther ones attenuate nothing), leaving out the edges in `skip`. A
-    /// convex corner counts only when the segment passes it on its open side: its diffraction
-    /// point is in sight of both ends (a segment inside the corner's room, on the walls' closed
-    /// side, passes no edge there).
-    fn nearest_lit_edge(&self, p: P3, q: P3, skip: [usize; 2]) -> Option<f64> {
+    /// The smallest detour below `max` of an edge for the segment p-q, leaving out the edges in
+    /// `skip`; an edge for which `in_sight(k)` holds counts only when its diffraction point is in
+    /// sight of both ends of the segment.
+    fn nearest_edge(
+        &self,
+        p: P3,
+        q: P3,
+        skip: [usize; 2],
+        max: f64,
+        in_sight: impl Fn(usize) -> bool,
+    ) -> Option<f64> {
         let mut best: Option<f64> = None;
-        let reach = detour_reach(p, q, LIT_MAX);
+        let reach = detour_reach(p, q, max);
         for k in 0..self.apexes.len() {
             if skip.contains(&k) || !reach(self.apexes[k]) {
                 continue;
             }
             let (delta, v) = self.edge_detour(p, q, k);
-            if delta >= LIT_MAX || best.is_some_and(|b| delta >= b) {
+            if delta >= max || best.is_some_and(|b| delta >= b) {
                 continue;
             }
-            if self.corner[k] {
-                let at = [self.edges[k][0], self.edges[k][1], v[2]];
-                if self.blocked(p, at) || self.blocked(at, q) {
-                    continue;
-                }
+            let at = [self.edges[k][0], self.edges[k][1], v[2]];
+            if in_sight(k) && (self.blocked(p, at) || self.blocked(at, q)) {
+                continue;
             }
             best = Some(delta);
         }
@@ -637,7 +638,12 @@ impl Geometry {
     /// Lit-side edge and box-top attenuation of an unobstructed segment p-q, multiplied into
     /// `gain` (amplitude per band): the nearest edge's and the nearest box top's lit-side terms.
     fn lit_attenuation(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) {
-        if let Some(delta) = self.nearest_lit_edge(p, q, skip) {
+        // The nearest edge passed on its lit side within LIT_MAX (farther ones attenuate
+        // nothing). A convex corner counts only when the segment passes it on its open side,
+        // its diffraction point in sight of both ends (a segment inside the corner's room, on
+        // the walls' closed side, passes no edge there).
+        let corner = |k: usize| self.corner_open[k].is_some();
+        if let Some(delta) = self.nearest_edge(p, q, skip, LIT_MAX, corner) {
             apply_edge(delta, false, gain);
         }
         if let Some(top) = self.box_top(p, q) {
@@ -663,21 +669,7 @@ impl Geometry {
         // The nearest edge the leg can bend around (both parts free): with two edges at
         // about the same detour (the two jambs of a door), a millimetre must not switch the
         // leg from one it can bend around to one it cannot.
-        let mut best: Option<f64> = None;
-        let reach = detour_reach(p, q, LEG_SHADOW_MAX);
-        for k in 0..self.apexes.len() {
-            if skip.contains(&k) || !reach(self.apexes[k]) {
-                continue;
-            }
-            let (delta, v) = self.edge_detour(p, q, k);
-            if delta >= LEG_SHADOW_MAX || best.is_some_and(|b| delta >= b) {
-                continue;
-            }
-            let at = [self.edges[k][0], self.edges[k][1], v[2]];
-            if !self.blocked(p, at) && !self.blocked(at, q) {
-                best = Some(delta);
-            }
-        }
+        let best = self.nearest_edge(p, q, skip, LEG_SHADOW_MAX, |_| true);
         let Some(delta) = best else {
             return false;
         };
