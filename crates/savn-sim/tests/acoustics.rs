@@ -477,6 +477,53 @@ fn closed_divider_passes_only_the_transmitted_sound() {
     assert!(bad.is_empty(), "re transmission only:\n{}", bad.join("\n"));
 }
 
+#[test]
+fn a_reflection_does_not_leave_its_wall_around_the_back_of_a_corner() {
+    // A closed room [4, 8] x [0, 4] in the corner of an 8 x 8 m box; its walls x = 4 and y = 4
+    // meet at (4, 4), a corner that is convex seen from the L-shaped room around it. The
+    // source's reflection on the inside of x = 4 heads for receivers north of y = 4 through
+    // points just below the corner; the leg from there to the receiver cannot bend around
+    // the corner's edge, which is behind the reflecting face. A receiver there hears only what
+    // goes through the wall.
+    let tl = builtin_materials()
+        .iter()
+        .find(|m| m.name == "plaster")
+        .unwrap()
+        .transmission_db;
+    let h = 2.8;
+    let walls = vec![
+        wall([0.0, 0.0], [8.0, 0.0], h, "plaster"),
+        wall([8.0, 0.0], [8.0, 8.0], h, "plaster"),
+        wall([8.0, 8.0], [0.0, 8.0], h, "plaster"),
+        wall([0.0, 8.0], [0.0, 0.0], h, "plaster"),
+        wall([4.0, 0.0], [4.0, 4.0], h, "plaster"),
+        wall([4.0, 4.0], [8.0, 4.0], h, "plaster"),
+    ];
+    let rooms = vec![
+        room("closed", [4.0, 0.0], [8.0, 4.0]),
+        room("west", [0.0, 0.0], [4.0, 8.0]),
+        room("north", [4.0, 4.0], [8.0, 8.0]),
+    ];
+    let scene = custom_scene("corner-back", h, walls, vec![], rooms);
+    let cfg = AudioConfig::default();
+    // The image of (6, 3) in x = 4 is (2, 3); towards (6, 5 - s) it meets x = 4 at 4 - s / 2.
+    let src = [6.0, 3.0, 1.5];
+    let rcvs: Vec<[f64; 3]> = [0.002, 0.01, 0.05, 0.1, 0.2]
+        .iter()
+        .map(|s| [6.0, 5.0 - s, 1.5])
+        .collect();
+    let e = rir_energies(&scene, &cfg, src, &rcvs);
+    let bad: Vec<String> = rcvs
+        .iter()
+        .zip(&e)
+        .filter_map(|(&r, &(disc, _))| {
+            let early = 10.0 * (disc / transmitted_energy(src, r, tl)).log10();
+            (early.abs() > 3.0).then(|| format!("rcv {r:?}: discrete {early:+.1} dB"))
+        })
+        .collect();
+    assert!(bad.is_empty(), "re the straight ray through the wall:\n{}", bad.join("\n"));
+}
+
 // ------------------------------------------------------------------ sound into the next room
 
 /// Two closed rooms, a (4 x 4 m) and b (5 x 4 m), 2.8 m high, sharing one wall at x = 4 of

@@ -3,12 +3,14 @@
 //! validated per receiver by backtracing: each reflection point must lie on its surface and
 //! every segment of the path must be free of walls, lintels and furniture.
 //!
-//! Pruning: a wall is reflected first only if the source sees some sample point of it, and a
-//! wall follows another only if some sample points of the two see each other; images farther
-//! than the RIR length are dropped. These are necessary conditions for paths of straight legs;
-//! a leg bent around an edge (`Geometry::leg`) can reach a wall seen only past a jamb, and such
-//! paths are lost (counting those walls too costs about 30 % more per receiver for a handful of
-//! paths; see docs/acoustics.md).
+//! Pruning: a wall is reflected first only if the source reaches some sample point of it by a
+//! leg (`Geometry::leg`: straight, or bent around an edge past a jamb or over a lintel), and a
+//! wall follows another only if some sample points of the two see each other; floor and
+//! ceiling reflections in between leave the path's plan straight, so the test is the same
+//! whichever order the commuting reflections come in (a path C-W and its twin W-C through a
+//! wall's top corner are kept or pruned together). Images farther than the RIR length are
+//! dropped. Wall-to-wall sight is straight: a necessary condition for straight legs only (a
+//! bent leg between two walls can be lost; see docs/acoustics.md).
 
 use crate::scene::geom::{self, P2};
 use crate::scene::NUM_BANDS;
@@ -100,9 +102,17 @@ impl ImageTree {
     ) -> crate::Result<ImageTree> {
         let n = g.num_walls;
         let seen_by_source: Vec<bool> = (0..n)
-            .map(|i| wall_samples(g, i).iter().any(|&q| !g.blocked(source, q)))
+            .map(|i| {
+                let samples = wall_samples(g, i);
+                samples.iter().any(|&q| !g.blocked(source, q))
+                    || samples
+                        .iter()
+                        .any(|&q| g.leg(source, q, [usize::MAX; 2], &mut [1.0; NUM_BANDS]))
+            })
             .collect();
         let mut images: Vec<Image> = Vec::new();
+        // Per image, the last wall of its chain (u32::MAX: none, only the floor and ceiling).
+        let mut last_wall: Vec<u32> = Vec::new();
         let mut level: Vec<u32> = Vec::new();
         let reflectors: Vec<Reflector> = (0..n as u32)
             .map(Reflector::Wall)
@@ -116,11 +126,11 @@ impl ImageTree {
             };
             for &par in &parents {
                 crate::util::check_interrupt()?;
-                let (ppos, prefl) = if par == u32::MAX {
-                    (source, None)
+                let (ppos, prefl, pwall) = if par == u32::MAX {
+                    (source, None, u32::MAX)
                 } else {
                     let im = &images[par as usize];
-                    (im.pos, Some(im.refl))
+                    (im.pos, Some(im.refl), last_wall[par as usize])
                 };
                 for &r in &reflectors {
                     if Some(r) == prefl {
@@ -129,10 +139,12 @@ impl ImageTree {
                     let pos = match r {
                         Reflector::Wall(j) => {
                             let j = j as usize;
-                            let ok = match prefl {
-                                None => seen_by_source[j],
-                                Some(Reflector::Wall(i)) => vis[i as usize * n + j],
-                                Some(_) => true,
+                            // Floor and ceiling reflections leave a path's plan straight: the
+                            // wall before them (or the source) must see this one, whichever
+                            // order the commuting reflections come in.
+                            let ok = match pwall {
+                                u32::MAX => seen_by_source[j],
+                                i => vis[i as usize * n + j],
                             };
                             if !ok {
                                 continue;
@@ -146,6 +158,10 @@ impl ImageTree {
                         continue;
                     }
                     level.push(images.len() as u32);
+                    last_wall.push(match r {
+                        Reflector::Wall(j) => j,
+                        _ => pwall,
+                    });
                     images.push(Image {
                         pos,
                         refl: r,

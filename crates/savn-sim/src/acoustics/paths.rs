@@ -421,7 +421,8 @@ impl Geometry {
     /// foot or top), so it cannot cross it.
     fn for_panel_dirs(&self, v: P3, ends: &[P2], mut f: impl FnMut(P2)) {
         let tol = ON_PANEL_EPS;
-        for w in &self.panels {
+        for &i in self.panels_near(xy(v)) {
+            let w = &self.panels[i as usize];
             if v[2] < w.z0 - tol || v[2] > w.z1 + tol {
                 continue;
             }
@@ -607,7 +608,7 @@ impl Geometry {
 
     /// The smallest detour below `max` of an edge for the segment p-q, leaving out the edges in
     /// `skip`; an edge for which `in_sight(k)` holds counts only when its diffraction point is in
-    /// sight of both ends of the segment.
+    /// sight of both ends of the segment and `behind` does not rule its diffraction point out.
     fn nearest_edge(
         &self,
         p: P3,
@@ -615,6 +616,7 @@ impl Geometry {
         skip: [usize; 2],
         max: f64,
         in_sight: impl Fn(usize) -> bool,
+        behind: impl Fn(P3) -> bool,
     ) -> Option<f64> {
         let mut best: Option<f64> = None;
         let reach = detour_reach(p, q, max);
@@ -627,7 +629,7 @@ impl Geometry {
                 continue;
             }
             let at = [self.edges[k][0], self.edges[k][1], v[2]];
-            if in_sight(k) && (self.blocked(p, at) || self.blocked(at, q)) {
+            if in_sight(k) && (self.blocked(p, at) || self.blocked(at, q) || behind(at)) {
                 continue;
             }
             best = Some(delta);
@@ -643,7 +645,7 @@ impl Geometry {
         // its diffraction point in sight of both ends (a segment inside the corner's room, on
         // the walls' closed side, passes no edge there).
         let corner = |k: usize| self.corner_open[k].is_some();
-        if let Some(delta) = self.nearest_edge(p, q, skip, LIT_MAX, corner) {
+        if let Some(delta) = self.nearest_edge(p, q, skip, LIT_MAX, corner, |_| false) {
             apply_edge(delta, false, gain);
         }
         if let Some(top) = self.box_top(p, q) {
@@ -669,7 +671,13 @@ impl Geometry {
         // The nearest edge the leg can bend around (both parts free): with two edges at
         // about the same detour (the two jambs of a door), a millimetre must not switch the
         // leg from one it can bend around to one it cannot.
-        let best = self.nearest_edge(p, q, skip, LEG_SHADOW_MAX, |_| true);
+        // A leg that starts on a reflecting panel leaves it on the reflecting face, the
+        // face its other end is on: an edge past the panel's back (a corner where the
+        // reflecting wall meets another) is out of reach, though the part of the leg to it
+        // crosses the panel only at its own end point.
+        let best = self.nearest_edge(p, q, skip, LEG_SHADOW_MAX, |_| true, |at| {
+            self.vertex_blocked(at, p, q) || self.vertex_blocked(at, q, p)
+        });
         let Some(delta) = best else {
             return false;
         };
