@@ -521,7 +521,11 @@ fn a_reflection_does_not_leave_its_wall_around_the_back_of_a_corner() {
             (early.abs() > 3.0).then(|| format!("rcv {r:?}: discrete {early:+.1} dB"))
         })
         .collect();
-    assert!(bad.is_empty(), "re the straight ray through the wall:\n{}", bad.join("\n"));
+    assert!(
+        bad.is_empty(),
+        "re the straight ray through the wall:\n{}",
+        bad.join("\n")
+    );
 }
 
 // ------------------------------------------------------------------ sound into the next room
@@ -796,6 +800,58 @@ fn door_scene(split: bool) -> Scene {
         vec![],
     )
     .unwrap()
+}
+
+#[test]
+fn a_leg_over_a_box_is_continuous_across_the_shadow_boundary_of_a_jamb() {
+    // A reflection's leg from (2, 1) towards x = 6 passes the door's jamb at (4, 1.5) and, in
+    // room b, 0.3 m over a box: the box top attenuates the leg on its lit side. Across the
+    // jamb's shadow boundary (y = 2 at x = 6) the free leg and the leg bent around the jamb are
+    // the same leg, so the box's term must apply to both.
+    let mut scene = door_scene(true);
+    scene.boxes.push(savn_sim::scene::FurnitureBox {
+        label: "table".into(),
+        min: [4.6, 1.2],
+        max: [5.4, 2.4],
+        height: 1.2,
+        material: "wood".into(),
+    });
+    let scene = Scene::new(
+        "door-box",
+        "custom",
+        scene.ceiling_height,
+        "ceiling_plaster",
+        scene.walls,
+        scene.openings,
+        scene.boxes,
+        scene.rooms,
+        vec![],
+    )
+    .unwrap();
+    let (g, no_box) = (Geometry::new(&scene), Geometry::new(&door_scene(true)));
+    let p = [2.0, 1.0, 1.5];
+    let leg_db = |g: &Geometry, y: f64, b: usize| {
+        let mut gain = [1.0; NUM_BANDS];
+        assert!(g.leg(p, [6.0, y, 1.5], [usize::MAX; 2], &mut gain));
+        20.0 * gain[b].log10()
+    };
+    let ys: Vec<f64> = (0..=40).map(|i| 1.98 + 0.001 * f64::from(i)).collect();
+    for b in [0, 3, 6] {
+        let (worst, at, _) = worst_step(&ys, |y| leg_db(&g, y, b));
+        assert!(
+            worst < 0.5,
+            "band {b}: the leg's gain jumps {worst:.2} dB between y = {at:.3} and {:.3} m",
+            at + 0.001
+        );
+    }
+    // The box is there: at 125 Hz, on both sides, it takes a few dB off the leg.
+    for y in [1.98, 2.02] {
+        let (with, without) = (leg_db(&g, y, 0), leg_db(&no_box, y, 0));
+        assert!(
+            with < without - 1.0,
+            "y = {y}: {with:.2} vs {without:.2} dB"
+        );
+    }
 }
 
 #[test]

@@ -259,11 +259,14 @@ impl ImageTree {
         }))
     }
 
-    /// The floor or ceiling reflection point of `chain`'s path at `receiver` that lies within
-    /// [`SPOT_HALF_WIDTH`] of a panel whose line runs between the point's two neighbours on the
-    /// path: its chain step, the plan offsets of the point's two traces (none and the mirror
-    /// image across the nearest such panel's line; on the line, either side of it) and the
-    /// share of the first. Pure geometry, no visibility tests; `pts` is scratch space.
+    /// The first reflection point of `chain`'s path at `receiver` that lies within
+    /// [`SPOT_HALF_WIDTH`] of a line that switches the path: for a floor or ceiling point, a
+    /// panel whose line runs between the point's two neighbours on the path (the nearest
+    /// such); for a wall point, a [`WallSplit`] of its wall on the face the path meets (an end
+    /// without an edge, the foot of a wall standing on it; the nearest). Its chain step, the
+    /// plan offsets of the point's two traces (none and the mirror image across that line; on
+    /// the line, either side of it) and the share of the first. Pure geometry, no visibility
+    /// tests; `pts` is scratch space.
     fn spot_split(
         &self,
         g: &Geometry,
@@ -271,64 +274,41 @@ impl ImageTree {
         receiver: P3,
         pts: &mut Vec<P3>,
     ) -> Option<(usize, [P2; 2], f64)> {
-        let floor_or_ceiling =
-            |&m: &u32| !matches!(self.images[m as usize].refl, Reflector::Wall(_));
-        if !chain.iter().any(floor_or_ceiling) {
-            return None;
-        }
         pts.clear();
         pts.push(receiver);
         let mut cur = receiver;
         for &m in chain {
             let im = &self.images[m as usize];
             let (t, _) = crossing(g, im, cur)?;
+            // Outside its leg (path_energy rejects it): no footprint to give.
+            if !(-1e-9..1.0 - 1e-9).contains(&t) {
+                return None;
+            }
             cur = lerp3(cur, im.pos, t);
             pts.push(cur);
         }
         pts.push(self.source);
         for (step, &m) in chain.iter().enumerate() {
-            if matches!(self.images[m as usize].refl, Reflector::Wall(_)) {
+            let (prev, p, next) = (pts[step], pts[step + 1], pts[step + 2]);
+            // Two reflections at one point (a corner) are the rank rule's, not a footprint's.
+            if dist3(prev, p) <= 1e-9 || dist3(p, next) <= 1e-9 {
                 continue;
             }
-            let (prev, p, next) = (xy(pts[step]), pts[step + 1], xy(pts[step + 2]));
-            let (mut best, mut on_line): (Option<(f64, P2)>, usize) = (None, 0);
-            for &i in g.panels_near(xy(p)) {
-                let (w, n) = (&g.panels[i as usize], g.normals[i as usize]);
-                if p[2] < w.z0 - ON_PANEL_EPS || p[2] > w.z1 + ON_PANEL_EPS {
-                    continue;
-                }
-                let side = |q: P2| geom::dot(geom::sub(q, w.a), n);
-                let sp = side(xy(p));
-                if sp.abs() >= SPOT_HALF_WIDTH {
-                    continue;
-                }
-                let d = geom::sub(w.b, w.a);
-                let u = geom::dot(geom::sub(xy(p), w.a), d) / geom::dot(d, d);
-                if !(0.0..=1.0).contains(&u) {
-                    continue;
-                }
-                on_line += usize::from(sp.abs() <= ON_PANEL_EPS);
-                if best.is_some_and(|(b, _)| sp.abs() >= b.abs().max(ON_PANEL_EPS)) {
-                    continue;
-                }
-                let (a, b) = (side(prev), side(next));
-                if a.abs() <= ON_PANEL_EPS || b.abs() <= ON_PANEL_EPS || (a > 0.0) == (b > 0.0) {
-                    continue;
-                }
-                best = Some((sp, n));
+            let split = match self.images[m as usize].refl {
+                Reflector::Wall(j) => wall_split(g, j as usize, prev, p),
+                _ => floor_split(g, xy(prev), p, xy(next)),
+            };
+            let Some((s, dir)) = split else {
+                continue;
+            };
+            // `dir` points from the line to the point; `s` its distance.
+            if s > ON_PANEL_EPS {
+                let there = geom::scale(dir, -2.0 * s);
+                let share = 0.5 + s / (2.0 * SPOT_HALF_WIDTH);
+                return Some((step, [[0.0, 0.0], there], share));
             }
-            match best {
-                Some((sp, n)) if sp.abs() > ON_PANEL_EPS => {
-                    let there = geom::scale(n, -2.0 * sp);
-                    let share = 0.5 + sp.abs() / (2.0 * SPOT_HALF_WIDTH);
-                    return Some((step, [[0.0, 0.0], there], share));
-                }
-                Some((sp, n)) if on_line == 1 => {
-                    let at = |s: f64| geom::scale(n, s - sp);
-                    return Some((step, [at(JUNCTION_NUDGE), at(-JUNCTION_NUDGE)], 0.5));
-                }
-                _ => {}
-            }
+            let at = |x: f64| geom::scale(dir, x - s);
+            return Some((step, [at(JUNCTION_NUDGE), at(-JUNCTION_NUDGE)], 0.5));
         }
         None
     }
@@ -380,6 +360,10 @@ impl ImageTree {
                         return None;
                     }
                     let h = lerp3(cur, im.pos, t);
+                    // A point moved along the wall (a side of a split or a junction) is
+                    // judged where it is.
+                    let moved = nudge.get(step).filter(|d| **d != [0.0, 0.0]);
+                    let u = u + moved.map_or(0.0, |d| geom::dot(*d, sv) / geom::dot(sv, sv));
                     // A point at the wall's floor or ceiling corner, up to rounding, is on it.
                     let dz = 1e-9;
                     if h[2] < w.z0 - dz || h[2] > w.z1 + dz {
@@ -411,8 +395,9 @@ impl ImageTree {
                                 return None;
                             }
                             // Exactly at the end: half of it reflects (the other half on a
-                            // collinear neighbour, or nowhere past a corner).
-                            if u.abs() <= du || (u - 1.0).abs() <= du {
+                            // collinear neighbour, or nowhere past a corner); a moved point
+                            // stands for one side.
+                            if moved.is_none() && (u.abs() <= du || (u - 1.0).abs() <= du) {
                                 weight *= 0.5;
                             }
                         }
@@ -520,6 +505,77 @@ impl ImageTree {
         }
         any.then_some(sum)
     }
+}
+
+/// The floor or ceiling point `p` (path neighbours `prev`, `next`) within [`SPOT_HALF_WIDTH`]
+/// of a panel whose line runs between `prev` and `next`: its distance from the nearest such
+/// line and the unit plan normal from the line towards it. None also when the point is on two
+/// such lines (a T, a corner: left to the junction rule of `ImageTree::path_energy`).
+fn floor_split(g: &Geometry, prev: P2, p: P3, next: P2) -> Option<(f64, P2)> {
+    let (mut best, mut on_line): (Option<(f64, P2)>, usize) = (None, 0);
+    for &i in g.panels_near(xy(p)) {
+        let (w, n) = (&g.panels[i as usize], g.normals[i as usize]);
+        if p[2] < w.z0 - ON_PANEL_EPS || p[2] > w.z1 + ON_PANEL_EPS {
+            continue;
+        }
+        let side = |q: P2| geom::dot(geom::sub(q, w.a), n);
+        let sp = side(xy(p));
+        if sp.abs() >= SPOT_HALF_WIDTH {
+            continue;
+        }
+        let d = geom::sub(w.b, w.a);
+        let u = geom::dot(geom::sub(xy(p), w.a), d) / geom::dot(d, d);
+        if !(0.0..=1.0).contains(&u) {
+            continue;
+        }
+        on_line += usize::from(sp.abs() <= ON_PANEL_EPS);
+        if best.is_some_and(|(b, _)| sp.abs() >= b.abs().max(ON_PANEL_EPS)) {
+            continue;
+        }
+        let (a, b) = (side(prev), side(next));
+        if a.abs() <= ON_PANEL_EPS || b.abs() <= ON_PANEL_EPS || (a > 0.0) == (b > 0.0) {
+            continue;
+        }
+        best = Some((sp, n));
+    }
+    match best {
+        Some((sp, n)) if sp.abs() > ON_PANEL_EPS || on_line == 1 => {
+            Some((sp.abs(), geom::scale(n, sp.signum())))
+        }
+        _ => None,
+    }
+}
+
+/// The wall point `p` of wall `j` (reached from `prev`) within [`SPOT_HALF_WIDTH`] of one of
+/// the wall's [`WallSplit`]s on that face: its distance from the nearest and the unit
+/// direction along the wall from the split towards it.
+fn wall_split(g: &Geometry, j: usize, prev: P3, p: P3) -> Option<(f64, P2)> {
+    let splits = &g.wall_splits[j];
+    if splits.is_empty() {
+        return None;
+    }
+    let w = &g.panels[j];
+    let sv = geom::sub(w.b, w.a);
+    let len = geom::norm(sv);
+    let u = geom::dot(geom::sub(xy(p), w.a), sv) / (len * len);
+    let face = if geom::cross(sv, geom::sub(xy(prev), w.a)) > 0.0 {
+        1
+    } else {
+        -1
+    };
+    let mut best: Option<f64> = None;
+    for sp in splits {
+        if (sp.face != 0 && sp.face != face) || p[2] > sp.top + ON_PANEL_EPS {
+            continue;
+        }
+        let s = (u - sp.u) * len;
+        if s.abs() < SPOT_HALF_WIDTH && best.is_none_or(|b| s.abs() < b.abs()) {
+            best = Some(s);
+        }
+    }
+    let s = best?;
+    let dir = geom::scale(sv, if s >= 0.0 { 1.0 } else { -1.0 } / len);
+    Some((s.abs(), dir))
 }
 
 /// Where the backtraced segment from `cur` towards image `im` meets its reflector: the

@@ -43,6 +43,22 @@ pub struct Panel {
     pub material: usize,
 }
 
+/// A point along a wall where a specular reflection on it switches without a diffraction
+/// edge to fade it: an end shared with other walls (a corner, a T, a collinear neighbour),
+/// the closed face of a convex corner, or the foot of another wall standing on it (a T's
+/// stem, which cuts off the paths on its face). A reflection within [`SPOT_HALF_WIDTH`] of
+/// one is given a footprint across it (`ImageTree::spot_energy`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WallSplit {
+    /// Where along the wall, as the parameter of `a + u (b - a)`.
+    pub u: f64,
+    /// The face it applies to: 0 both, otherwise the sign of `cross(b - a, p - a)` of the
+    /// points `p` on that face.
+    pub face: i8,
+    /// From the floor up to this height (the standing wall's top; the wall's own for an end).
+    pub top: f64,
+}
+
 /// A furniture box (footprint and height) and its material index.
 #[derive(Clone, Debug)]
 pub struct BoxObstacle {
@@ -94,6 +110,9 @@ pub struct Geometry {
     /// free end), otherwise the sign of `cross(b - a, p - a)` of the points `p` on the corner's
     /// open side. A reflection near it, on that face, fades across the reflection boundary.
     pub wall_apex: Vec<[Option<(usize, i8)>; 2]>,
+    /// Per wall, the points along it where a reflection stops (or starts) without an edge
+    /// model to fade it: see [`WallSplit`].
+    pub wall_splits: Vec<Vec<WallSplit>>,
     /// Absorption, scattering and transmission loss per band, by material index.
     pub absorption: Vec<[f64; NUM_BANDS]>,
     pub scattering: Vec<[f64; NUM_BANDS]>,
@@ -222,7 +241,7 @@ impl Geometry {
             apex_top.push(top);
             corner_open.push(Some(mid));
         }
-        let wall_apex = scene
+        let wall_apex: Vec<[Option<(usize, i8)>; 2]> = scene
             .walls
             .iter()
             .map(|w| {
@@ -236,6 +255,7 @@ impl Geometry {
                 })
             })
             .collect();
+        let wall_splits = wall_splits(scene, &wall_apex);
         let normals = panels
             .iter()
             .map(|w| {
@@ -258,6 +278,7 @@ impl Geometry {
             apex_top,
             corner_open,
             wall_apex,
+            wall_splits,
             absorption: table.iter().map(|m| m.absorption).collect(),
             scattering: table.iter().map(|m| m.scattering).collect(),
             transmission_db: table.iter().map(|m| m.transmission_db).collect(),
@@ -675,13 +696,23 @@ impl Geometry {
         // face its other end is on: an edge past the panel's back (a corner where the
         // reflecting wall meets another) is out of reach, though the part of the leg to it
         // crosses the panel only at its own end point.
-        let best = self.nearest_edge(p, q, skip, LEG_SHADOW_MAX, |_| true, |at| {
-            self.vertex_blocked(at, p, q) || self.vertex_blocked(at, q, p)
-        });
+        let best = self.nearest_edge(
+            p,
+            q,
+            skip,
+            LEG_SHADOW_MAX,
+            |_| true,
+            |at| self.vertex_blocked(at, p, q) || self.vertex_blocked(at, q, p),
+        );
         let Some(delta) = best else {
             return false;
         };
         apply_edge(delta, true, gain);
+        // A box top passed on its lit side attenuates the bent leg as it does the free one:
+        // at the shadow boundary the two are the same leg.
+        if let Some(top) = self.box_top(p, q) {
+            apply_edge(dist3(p, top) + dist3(top, q) - dist3(p, q), false, gain);
+        }
         true
     }
 }
@@ -777,6 +808,57 @@ fn detour_reach(p: P3, q: P3, max: f64) -> impl Fn(P2) -> bool {
         let r = geom::sub(w, geom::scale(d, t));
         geom::dot(r, r) <= b2
     }
+}
+
+/// The [`WallSplit`]s of every wall: its ends that diffract nothing on a face (shared with
+/// other walls; the closed face of a convex corner), and the feet of the walls that end on
+/// it away from its ends, on the face each stands on.
+fn wall_splits(scene: &Scene, wall_apex: &[[Option<(usize, i8)>; 2]]) -> Vec<Vec<WallSplit>> {
+    scene
+        .walls
+        .iter()
+        .enumerate()
+        .map(|(i, w)| {
+            let sv = geom::sub(w.b, w.a);
+            let len2 = geom::dot(sv, sv).max(1e-12);
+            let mut out = Vec::new();
+            for (end, u) in [(0, 0.0), (1, 1.0)] {
+                let face = match wall_apex[i][end] {
+                    None => 0,
+                    Some((_, 0)) => continue,
+                    Some((_, side)) => -side,
+                };
+                out.push(WallSplit {
+                    u,
+                    face,
+                    top: w.height,
+                });
+            }
+            for (j, v) in scene.walls.iter().enumerate() {
+                if j == i {
+                    continue;
+                }
+                for (foot, other) in [(v.a, v.b), (v.b, v.a)] {
+                    let u = geom::dot(geom::sub(foot, w.a), sv) / len2;
+                    let off = geom::cross(sv, geom::sub(foot, w.a)).abs() / len2.sqrt();
+                    let along = u * len2.sqrt();
+                    if off > 1e-3 || along < 1e-3 || along > len2.sqrt() - 1e-3 {
+                        continue;
+                    }
+                    let side = geom::cross(sv, geom::sub(other, w.a));
+                    if side.abs() / len2.sqrt() < 1e-3 {
+                        continue;
+                    }
+                    out.push(WallSplit {
+                        u,
+                        face: if side > 0.0 { 1 } else { -1 },
+                        top: v.height,
+                    });
+                }
+            }
+            out
+        })
+        .collect()
 }
 
 /// The convex corners of a scene's walls: wall end points where walls meet (no opening edge
