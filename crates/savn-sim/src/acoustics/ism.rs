@@ -279,10 +279,23 @@ impl ImageTree {
         let mut cur = receiver;
         for &m in chain {
             let im = &self.images[m as usize];
-            let (t, _) = crossing(g, im, cur)?;
-            // Outside its leg (path_energy rejects it): no footprint to give.
+            let (t, u) = crossing(g, im, cur)?;
+            // Outside its leg, or a wall point beyond an end with no edge to fade it by more
+            // than a footprint: path_energy rejects it, no footprint to give.
             if !(-1e-9..1.0 - 1e-9).contains(&t) {
                 return None;
+            }
+            if let Reflector::Wall(j) = im.refl {
+                let w = &g.panels[j as usize];
+                let over = SPOT_HALF_WIDTH / geom::dist(w.a, w.b);
+                let end = match u {
+                    u if u < -over => 0,
+                    u if u > 1.0 + over => 1,
+                    _ => 2,
+                };
+                if end < 2 && g.wall_apex[j as usize][end].is_none() {
+                    return None;
+                }
             }
             cur = lerp3(cur, im.pos, t);
             pts.push(cur);

@@ -378,7 +378,21 @@ impl Geometry {
 
     /// Whether anything (panel or box) blocks the open segment p-q.
     pub fn blocked(&self, p: P3, q: P3) -> bool {
+        // Plan bounds first (a crossing lies in both boxes; the margin covers the intersection
+        // test's tolerance along the panel).
+        let m = 1e-6;
+        let (lo, hi) = (
+            [p[0].min(q[0]) - m, p[1].min(q[1]) - m],
+            [p[0].max(q[0]) + m, p[1].max(q[1]) + m],
+        );
         for w in &self.panels {
+            if w.a[0].max(w.b[0]) < lo[0]
+                || w.a[0].min(w.b[0]) > hi[0]
+                || w.a[1].max(w.b[1]) < lo[1]
+                || w.a[1].min(w.b[1]) > hi[1]
+            {
+                continue;
+            }
             if let Some((t, _)) = geom::segment_intersection(xy(p), xy(q), w.a, w.b) {
                 if t > T_EPS && t < 1.0 - T_EPS {
                     let z = p[2] + t * (q[2] - p[2]);
@@ -594,8 +608,16 @@ impl Geometry {
     /// the box). Returns that point.
     fn box_top(&self, p: P3, q: P3) -> Option<P3> {
         let d = geom::sub(xy(q), xy(p));
+        let (lo, hi) = (
+            [p[0].min(q[0]), p[1].min(q[1])],
+            [p[0].max(q[0]), p[1].max(q[1])],
+        );
         let mut best: Option<(f64, P3)> = None;
         for b in &self.boxes {
+            // The plan bounds miss the footprint: the segment crosses no part of it.
+            if hi[0] < b.min[0] || lo[0] > b.max[0] || hi[1] < b.min[1] || lo[1] > b.max[1] {
+                continue;
+            }
             if let Some((t0, t1)) = geom::ray_rect(xy(p), d, b.min, b.max) {
                 let (t0, t1) = (t0.max(0.0), t1.min(1.0));
                 if t0 >= t1 {
