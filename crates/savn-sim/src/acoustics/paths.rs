@@ -378,6 +378,11 @@ impl Geometry {
 
     /// Whether anything (panel or box) blocks the open segment p-q.
     pub fn blocked(&self, p: P3, q: P3) -> bool {
+        self.panel_blocks(p, q) || self.box_blocks(p, q)
+    }
+
+    /// Whether a wall or lintel cuts the open segment p-q (furniture left out).
+    pub fn panel_blocks(&self, p: P3, q: P3) -> bool {
         // Plan bounds first (a crossing lies in both boxes; the margin covers the intersection
         // test's tolerance along the panel).
         let m = 1e-6;
@@ -402,7 +407,7 @@ impl Geometry {
                 }
             }
         }
-        self.box_blocks(p, q)
+        false
     }
 
     /// Whether a path bending at `v` (a reflection point) from `prev` to `next` passes through
@@ -680,9 +685,17 @@ impl Geometry {
         best
     }
 
-    /// Lit-side edge and box-top attenuation of an unobstructed segment p-q, multiplied into
-    /// `gain` (amplitude per band): the nearest edge's and the nearest box top's lit-side terms.
-    fn lit_attenuation(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) {
+    /// Lit-side edge and box-top attenuation of a segment p-q that no wall cuts, multiplied
+    /// into `gain` (amplitude per band): the nearest edge's lit-side term and the nearest box
+    /// top's term ([`Geometry::box_term`]; `through_box`: a box cuts the segment).
+    pub fn lit_attenuation(
+        &self,
+        p: P3,
+        q: P3,
+        skip: [usize; 2],
+        through_box: bool,
+        gain: &mut [f64; NUM_BANDS],
+    ) {
         // The nearest edge passed on its lit side within LIT_MAX (farther ones attenuate
         // nothing). A convex corner counts only when the segment passes it on its open side,
         // its diffraction point in sight of both ends (a segment inside the corner's room, on
@@ -691,8 +704,22 @@ impl Geometry {
         if let Some(delta) = self.nearest_edge(p, q, skip, LIT_MAX, corner, |_| false) {
             apply_edge(delta, false, gain);
         }
-        if let Some(top) = self.box_top(p, q) {
-            apply_edge(dist3(p, top) + dist3(top, q) - dist3(p, q), false, gain);
+        self.box_term(p, q, through_box, gain);
+    }
+
+    /// The over-the-top term of the box top the segment p-q passes closest to: Maekawa's
+    /// shadow term when a box cuts the segment (`through`), the lit-side term otherwise.
+    fn box_term(&self, p: P3, q: P3, through: bool, gain: &mut [f64; NUM_BANDS]) {
+        let Some(top) = self.box_top(p, q) else {
+            return;
+        };
+        let delta = dist3(p, top) + dist3(top, q) - dist3(p, q);
+        if through {
+            for (b, v) in gain.iter_mut().enumerate() {
+                *v *= edge_gain(delta, true, BANDS_HZ[b]);
+            }
+        } else {
+            apply_edge(delta, false, gain);
         }
     }
 
@@ -705,7 +732,7 @@ impl Geometry {
     /// accounts for; `usize::MAX` for none) are left out.
     pub fn leg(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) -> bool {
         if !self.blocked(p, q) {
-            self.lit_attenuation(p, q, skip, gain);
+            self.lit_attenuation(p, q, skip, false, gain);
             return true;
         }
         if self.box_blocks(p, q) {
@@ -732,9 +759,7 @@ impl Geometry {
         apply_edge(delta, true, gain);
         // A box top passed on its lit side attenuates the bent leg as it does the free one:
         // at the shadow boundary the two are the same leg.
-        if let Some(top) = self.box_top(p, q) {
-            apply_edge(dist3(p, top) + dist3(top, q) - dist3(p, q), false, gain);
-        }
+        self.box_term(p, q, false, gain);
         true
     }
 }
@@ -1048,8 +1073,10 @@ impl EdgePaths {
         let mut prev = vec![usize::MAX; n];
         let mut done = vec![false; n];
         let s = [source[0], source[1], z];
+        // Furniture does not cut a route from edge to edge: a leg over a box is attenuated
+        // by its top (`direct_arrivals`), as the direct sound over it is.
         for k in 0..n {
-            if !g.blocked(s, at(k)) {
+            if !g.panel_blocks(s, at(k)) {
                 dist[k] = geom::dist(xy(source), g.apexes[k]);
             }
         }
@@ -1070,7 +1097,7 @@ impl EdgePaths {
                     continue;
                 }
                 let nd = dist[u] + geom::dist(g.apexes[u], g.apexes[v]);
-                if nd < dist[v] && !g.blocked(at(u), at(v)) {
+                if nd < dist[v] && !g.panel_blocks(at(u), at(v)) {
                     dist[v] = nd;
                     prev[v] = u;
                 }
@@ -1110,17 +1137,11 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
     g.crossed_panels(s, receiver, &mut crossed);
     if crossed.is_empty() {
         let mut gain: [f64; NUM_BANDS] = std::array::from_fn(|b| air[b] / d);
-        if g.box_blocks(s, receiver) {
-            // Over the top of the box on the way (shadow side).
-            if let Some(top) = g.box_top(s, receiver) {
-                let delta = dist3(s, top) + dist3(top, receiver) - dist3(s, receiver);
-                for (b, v) in gain.iter_mut().enumerate() {
-                    *v *= edge_gain(delta, true, BANDS_HZ[b]);
-                }
-            }
-        } else {
-            g.lit_attenuation(s, receiver, [usize::MAX; 2], &mut gain);
-        }
+        // Edges passed on their lit side, and over the top of a box on the way (its shadow
+        // side when it cuts the line): the edge term whether or not a box is in the way, so
+        // the line meets the path bent around the edge at its shadow boundary.
+        let through = g.box_blocks(s, receiver);
+        g.lit_attenuation(s, receiver, [usize::MAX; 2], through, &mut gain);
         out.push(Arrival {
             delay: dist3(s, receiver) / SPEED_OF_SOUND,
             gain,
@@ -1143,7 +1164,7 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
             continue;
         }
         let total = ep.dist[k] + geom::dist(g.apexes[k], xy(receiver));
-        if total < best.0 && !g.blocked([g.edges[k][0], g.edges[k][1], ep.z], r_at) {
+        if total < best.0 && !g.panel_blocks([g.edges[k][0], g.edges[k][1], ep.z], r_at) {
             best = (total, k);
         }
     }
@@ -1177,8 +1198,11 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
             .map(|&k| ([g.apexes[k][0], g.apexes[k][1], ep.z], k)),
     );
     legs.push((receiver, usize::MAX));
+    // (Over a box on the way, as the direct sound: furniture does not cut an edge route.)
     for w in legs.windows(2) {
-        g.lit_attenuation(w[0].0, w[1].0, [w[0].1, w[1].1], &mut gain);
+        let (p, q) = (w[0].0, w[1].0);
+        let through = g.box_blocks(p, q);
+        g.lit_attenuation(p, q, [w[0].1, w[1].1], through, &mut gain);
     }
     let last = chain[chain.len() - 1];
     out.push(Arrival {
