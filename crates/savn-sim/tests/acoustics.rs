@@ -749,17 +749,17 @@ fn occluded_pairs_do_not_change_when_shifted_by_a_millimetre() {
     );
     // Early energy: the leaks are gone; junctions (a reflection point right under a wall or at
     // a T, a reflection at a wall end, a direct path through a junction) read the mean of their
-    // sides; a floor or ceiling point next to a wall between its legs has a 5 cm footprint;
-    // convex corners diffract; a leg bends around the nearest edge it can; a free end on the
-    // way through other walls blends. What remains are junctions whose sides still differ in
-    // the model (a reflection on the closed face of a corner, a wall seen only past a jamb
-    // pruned from the image tree, a T junction point on two panels), where a millimetre still
-    // switches a path. Measured on these 8 scenes: 0.55 % of pairs >= 1 dB and 0.21 % >= 3 dB
-    // (0.98 % / 0.40 % before the footprint and corners, 2.1 % / 1.0 % before the junction
-    // rules; issue 9 found 18.6 % > 3 dB on the old engine): not yet the < 1 dB for every pair
-    // the issue asks.
+    // sides; floor and ceiling points next to a wall between their legs, and wall points next
+    // to an end or a T's foot, have a 5 cm footprint; convex corners diffract; a leg bends
+    // around the nearest edge it can (walls decide, furniture attenuates by its top); the
+    // source's first walls are those it reaches by a leg, bent or not; a free end on the way
+    // through other walls blends. Measured on these 8 scenes: 0.14 % of pairs >= 1 dB (11 of
+    // 7 993, the largest 2.4 dB) and none >= 3 dB (0.55 % / 0.21 % before the wall footprint
+    // and the bent pruning, 0.98 % / 0.40 % before the floor footprint and corners, 2.1 % /
+    // 1.0 % before the junction rules; issue 9 found 18.6 % > 3 dB on the old engine): not yet
+    // the < 1 dB for every pair the issue asks (what is left: docs/acoustics.md).
     assert!(
-        f1 < 0.007 && f3 < 0.003,
+        f1 < 0.002 && early_3db == 0,
         "early energy of {pairs} occluded pairs: {f1:.4} differ by >= 1 dB, {f3:.4} by >= 3 dB"
     );
 }
