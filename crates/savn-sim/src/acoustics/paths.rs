@@ -679,9 +679,7 @@ impl Geometry {
             let at = [self.edges[k][0], self.edges[k][1], v[2]];
             // Walls only: furniture under a bent part attenuates by its top, it does not
             // take the edge away (a box grazing the part to the edge switched the leg).
-            if in_sight(k)
-                && (self.panel_blocks(p, at) || self.panel_blocks(at, q) || behind(at))
-            {
+            if in_sight(k) && (self.panel_blocks(p, at) || self.panel_blocks(at, q) || behind(at)) {
                 continue;
             }
             best = Some(delta);
