@@ -86,6 +86,8 @@ pub struct Geometry {
     pub panels: Vec<Panel>,
     /// Unit plan normal of each panel, `(b - a)` turned a quarter to the left.
     pub normals: Vec<P2>,
+    /// Plan bounds of each panel, `[min x, min y, max x, max y]`.
+    bounds: Vec<[f64; 4]>,
     /// The panels within [`SPOT_HALF_WIDTH`] of each cell of a plan grid (for the footprint
     /// of floor and ceiling reflections; [`Geometry::panels_near`]).
     spot_grid: PanelGrid,
@@ -265,8 +267,20 @@ impl Geometry {
             })
             .collect();
         let spot_grid = PanelGrid::new(&panels, SPOT_HALF_WIDTH);
+        let bounds = panels
+            .iter()
+            .map(|w| {
+                [
+                    w.a[0].min(w.b[0]),
+                    w.a[1].min(w.b[1]),
+                    w.a[0].max(w.b[0]),
+                    w.a[1].max(w.b[1]),
+                ]
+            })
+            .collect();
         Geometry {
             spot_grid,
+            bounds,
             normals,
             panels,
             num_walls,
@@ -390,12 +404,8 @@ impl Geometry {
             [p[0].min(q[0]) - m, p[1].min(q[1]) - m],
             [p[0].max(q[0]) + m, p[1].max(q[1]) + m],
         );
-        for w in &self.panels {
-            if w.a[0].max(w.b[0]) < lo[0]
-                || w.a[0].min(w.b[0]) > hi[0]
-                || w.a[1].max(w.b[1]) < lo[1]
-                || w.a[1].min(w.b[1]) > hi[1]
-            {
+        for (w, r) in self.panels.iter().zip(&self.bounds) {
+            if r[2] < lo[0] || r[0] > hi[0] || r[3] < lo[1] || r[1] > hi[1] {
                 continue;
             }
             if let Some((t, _)) = geom::segment_intersection(xy(p), xy(q), w.a, w.b) {
@@ -429,6 +439,12 @@ impl Geometry {
         let tol = ON_PANEL_EPS;
         let (a, b) = (geom::sub(xy(prev), xy(v)), geom::sub(xy(next), xy(v)));
         if geom::norm(a) < tol || geom::norm(b) < tol {
+            return false;
+        }
+        // Most points lie on no panel: look for one before any trigonometry.
+        let mut any = false;
+        self.for_panel_dirs(v, &[xy(prev), xy(next)], |_| any = true);
+        if !any {
             return false;
         }
         let angle = |w: P2| geom::cross(a, w).atan2(geom::dot(a, w));
