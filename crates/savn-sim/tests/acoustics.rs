@@ -377,6 +377,15 @@ fn closed_divider(split_outer: bool) -> Scene {
     .unwrap()
 }
 
+/// The built-in plaster's mean sound reduction index (dB).
+fn plaster_tl() -> f64 {
+    builtin_materials()
+        .iter()
+        .find(|m| m.name == "plaster")
+        .unwrap()
+        .transmission_db
+}
+
 /// Energy of the transmission-only RIR: the straight path through one wall of `tl_mean` dB
 /// (the mass-law tilt of `transmission_db`), 1/r spreading and air absorption, rendered with
 /// the engine's band kernels (so the prediction and the RIR share their band split).
@@ -425,11 +434,7 @@ fn closed_divider_passes_only_the_transmitted_sound() {
     // junctions as tens of dB more. Discrete arrivals (direct, diffracted, image sources) are
     // held to the straight ray alone; the whole RIR to the straight ray plus the reverberant
     // transmitted energy measured at reference receivers >= 1 m from every wall of room b.
-    let tl = builtin_materials()
-        .iter()
-        .find(|m| m.name == "plaster")
-        .unwrap()
-        .transmission_db;
+    let tl = plaster_tl();
     let cfg = AudioConfig::default();
     // (source, receiver): receivers 0.05 .. 1 m behind the wall, at the source's mirror image,
     // and at the junctions of the divider with the outer walls.
@@ -485,11 +490,7 @@ fn a_reflection_does_not_leave_its_wall_around_the_back_of_a_corner() {
     // points just below the corner; the leg from there to the receiver cannot bend around
     // the corner's edge, which is behind the reflecting face. A receiver there hears only what
     // goes through the wall.
-    let tl = builtin_materials()
-        .iter()
-        .find(|m| m.name == "plaster")
-        .unwrap()
-        .transmission_db;
+    let tl = plaster_tl();
     let h = 2.8;
     let walls = vec![
         wall([0.0, 0.0], [8.0, 0.0], h, "plaster"),
@@ -909,11 +910,7 @@ fn an_opening_on_an_unsplit_wall_splits_it() {
     };
     let (s, r) = ([2.0, 3.5, 1.5], [6.0, 3.5, 1.5]);
     let h = rir_points(&unsplit, &cfg, s, r, None).unwrap();
-    let tl = builtin_materials()
-        .iter()
-        .find(|m| m.name == "plaster")
-        .unwrap()
-        .transmission_db;
+    let tl = plaster_tl();
     let gain_db = 10.0 * (energy(&h[0]) / transmitted_energy(s, r, tl)).log10();
     assert!(gain_db > 20.0, "{gain_db:.1} dB over transmission");
     // The split walls survive a JSON round trip unchanged.
