@@ -22,6 +22,9 @@ use super::paths::{
 
 use super::{MIN_DISTANCE, SPEED_OF_SOUND};
 
+#[cfg(doc)]
+use super::paths::WallSplit;
+
 /// A reflecting surface.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Reflector {
@@ -231,7 +234,10 @@ impl ImageTree {
     /// [`ON_PANEL_EPS`], where a leg runs along the wall) is traced [`JUNCTION_NUDGE`] to
     /// either side of it, half each, as a junction is. At s = w the path alone. Only the
     /// nearest such wall of the first such point counts; a point on two panels (a T, a corner)
-    /// is left to the junction rule of [`ImageTree::path_energy`].
+    /// is left to the junction rule of [`ImageTree::path_energy`]. A wall reflection point
+    /// near a [`WallSplit`] of its wall (an end without an edge, a T's foot) gets the same
+    /// footprint across the split, along the wall: past an end the mirrored point reflects
+    /// nothing, so the path fades out over the footprint (`spot_split`).
     fn spot_energy(
         &self,
         g: &Geometry,

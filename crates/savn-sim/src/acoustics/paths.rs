@@ -705,7 +705,7 @@ impl Geometry {
 
     /// Lit-side edge and box-top attenuation of a segment p-q that no wall cuts, multiplied
     /// into `gain` (amplitude per band): the nearest edge's lit-side term and the nearest box
-    /// top's term ([`Geometry::box_term`]; `through_box`: a box cuts the segment).
+    /// top's term (`Geometry::box_term`; `through_box`: a box cuts the segment).
     pub fn lit_attenuation(
         &self,
         p: P3,
@@ -742,7 +742,7 @@ impl Geometry {
     }
 
     /// One leg p-q of a reflected path: its edge attenuation multiplied into `gain`; false if
-    /// the leg is blocked. An unobstructed leg gets the lit-side terms of [`lit_attenuation`];
+    /// the leg is blocked. An unobstructed leg gets the lit-side terms of [`Geometry::lit_attenuation`];
     /// a leg cut only by walls is bent around the nearest edge with a detour below
     /// [`LEG_SHADOW_MAX`] around which both parts of the bent leg are free (shadow-side term,
     /// faded).
