@@ -81,13 +81,7 @@ fn main() {
     let only: Option<u64> = std::env::args()
         .nth(1)
         .map(|s| s.parse().expect("usage: shift_pairs [SEED]"));
-    let mut rng = 0x9E37_79B9_7F4A_7C15u64;
-    let mut next = move || {
-        rng ^= rng << 13;
-        rng ^= rng >> 7;
-        rng ^= rng << 17;
-        (rng >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut next = savn_sim::util::xorshift_unit(0x9E37_79B9_7F4A_7C15);
     let (mut pairs, mut n1, mut n3) = (0, 0, 0);
     for seed in 0..8u64 {
         let kind = [LayoutKind::Apartment, LayoutKind::Hotel][(seed % 4 == 3) as usize];

@@ -31,6 +31,18 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// A small deterministic generator of uniform numbers in [0, 1) (xorshift64, 53-bit
+/// mantissa) from a nonzero seed: for tests and examples that must replay the same draws.
+pub fn xorshift_unit(seed: u64) -> impl FnMut() -> f64 {
+    let mut x = seed;
+    move || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        (x >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
 /// SplitMix64 finaliser: a well-mixed 64-bit hash step.
 pub fn splitmix(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);

@@ -684,13 +684,7 @@ fn pair_energies(sa: &SceneAcoustics, tr: &SourceTrace, i: usize) -> (f64, f64) 
 #[test]
 fn occluded_pairs_do_not_change_when_shifted_by_a_millimetre() {
     let cfg = AudioConfig::default();
-    let mut rng = 0x9E37_79B9_7F4A_7C15u64;
-    let mut next = move || {
-        rng ^= rng << 13;
-        rng ^= rng >> 7;
-        rng ^= rng << 17;
-        (rng >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut next = savn_sim::util::xorshift_unit(0x9E37_79B9_7F4A_7C15);
     let (mut pairs, mut bad, mut early_1db, mut early_3db) = (0, Vec::new(), 0, 0);
     for seed in 0..8u64 {
         let kind = [LayoutKind::Apartment, LayoutKind::Hotel][(seed % 4 == 3) as usize];

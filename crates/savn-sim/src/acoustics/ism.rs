@@ -16,8 +16,8 @@ use crate::scene::geom::{self, P2};
 use crate::scene::NUM_BANDS;
 
 use super::paths::{
-    air_gain, apply_edge, dist3, sub3, unit, xy, Arrival, Geometry, JUNCTION_NUDGE, LEG_SHADOW_MAX,
-    ON_PANEL_EPS, P3, SPOT_HALF_WIDTH,
+    air_gain, apply_edge, dist3, face_of, sub3, unit, xy, Arrival, Geometry, JUNCTION_NUDGE,
+    LEG_SHADOW_MAX, ON_PANEL_EPS, P3, SPOT_HALF_WIDTH,
 };
 
 use super::{MIN_DISTANCE, SPEED_OF_SOUND};
@@ -392,11 +392,7 @@ impl ImageTree {
                     let inside = (-du..=1.0 + du).contains(&u);
                     let end = usize::from(u > 0.5);
                     // The face the path meets (a convex corner diffracts for its open face).
-                    let face = if geom::cross(sv, geom::sub(xy(cur), w.a)) > 0.0 {
-                        1
-                    } else {
-                        -1
-                    };
+                    let face = face_of(w, xy(cur));
                     match g.wall_apex[j as usize][end] {
                         // Near a jamb, a free end or a convex corner (on its open face): the
                         // reflection fades across its boundary (lit side inside the wall,
@@ -577,11 +573,7 @@ fn wall_split(g: &Geometry, j: usize, prev: P3, p: P3) -> Option<(f64, P2)> {
     let sv = geom::sub(w.b, w.a);
     let len = geom::norm(sv);
     let u = geom::dot(geom::sub(xy(p), w.a), sv) / (len * len);
-    let face = if geom::cross(sv, geom::sub(xy(prev), w.a)) > 0.0 {
-        1
-    } else {
-        -1
-    };
+    let face = face_of(w, xy(prev));
     let mut best: Option<f64> = None;
     for sp in splits {
         if (sp.face != 0 && sp.face != face) || p[2] > sp.top + ON_PANEL_EPS {

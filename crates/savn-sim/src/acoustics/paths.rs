@@ -59,6 +59,16 @@ pub struct WallSplit {
     pub top: f64,
 }
 
+/// The face of panel `w` the plan point `p` is on: the sign of `cross(b - a, p - a)` (-1 on the
+/// line), the convention of [`WallSplit::face`] and [`Geometry::wall_apex`].
+pub fn face_of(w: &Panel, p: P2) -> i8 {
+    if geom::cross(geom::sub(w.b, w.a), geom::sub(p, w.a)) > 0.0 {
+        1
+    } else {
+        -1
+    }
+}
+
 /// A furniture box (footprint and height) and its material index.
 #[derive(Clone, Debug)]
 pub struct BoxObstacle {
@@ -266,8 +276,7 @@ impl Geometry {
                 [-d[1] / len, d[0] / len]
             })
             .collect();
-        let spot_grid = PanelGrid::new(&panels, SPOT_HALF_WIDTH);
-        let bounds = panels
+        let bounds: Vec<[f64; 4]> = panels
             .iter()
             .map(|w| {
                 [
@@ -278,6 +287,7 @@ impl Geometry {
                 ]
             })
             .collect();
+        let spot_grid = PanelGrid::new(&bounds, SPOT_HALF_WIDTH);
         Geometry {
             spot_grid,
             bounds,
@@ -733,28 +743,26 @@ impl Geometry {
         };
         let delta = dist3(p, top) + dist3(top, q) - dist3(p, q);
         if through {
-            for (b, v) in gain.iter_mut().enumerate() {
-                *v *= edge_gain(delta, true, BANDS_HZ[b]);
-            }
+            apply_shadow(delta, gain);
         } else {
             apply_edge(delta, false, gain);
         }
     }
 
     /// One leg p-q of a reflected path: its edge attenuation multiplied into `gain`; false if
-    /// the leg is blocked. An unobstructed leg gets the lit-side terms of [`Geometry::lit_attenuation`];
-    /// a leg cut only by walls is bent around the nearest edge with a detour below
+    /// the leg is blocked. An unobstructed leg gets the lit-side terms of
+    /// [`Geometry::lit_attenuation`]; a leg cut only by walls is bent around the nearest edge with a detour below
     /// [`LEG_SHADOW_MAX`] around which both parts of the bent leg are free (shadow-side term,
     /// faded).
     /// Edges in `skip` (those whose reflection boundary an end point's reflection already
     /// accounts for; `usize::MAX` for none) are left out.
     pub fn leg(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) -> bool {
-        if !self.blocked(p, q) {
-            self.lit_attenuation(p, q, skip, false, gain);
-            return true;
-        }
         if self.box_blocks(p, q) {
             return false;
+        }
+        if !self.panel_blocks(p, q) {
+            self.lit_attenuation(p, q, skip, false, gain);
+            return true;
         }
         // The nearest edge the leg can bend around (both parts free): with two edges at
         // about the same detour (the two jambs of a door), a millimetre must not switch the
@@ -802,15 +810,16 @@ struct PanelGrid {
 const GRID_CELL: f64 = 0.5;
 
 impl PanelGrid {
-    fn new(panels: &[Panel], margin: f64) -> PanelGrid {
+    /// From the panels' plan bounds (`[min x, min y, max x, max y]` each).
+    fn new(bounds: &[[f64; 4]], margin: f64) -> PanelGrid {
         let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-        for w in panels {
+        for r in bounds {
             for k in 0..2 {
-                lo[k] = lo[k].min(w.a[k].min(w.b[k]) - margin);
-                hi[k] = hi[k].max(w.a[k].max(w.b[k]) + margin);
+                lo[k] = lo[k].min(r[k] - margin);
+                hi[k] = hi[k].max(r[k + 2] + margin);
             }
         }
-        if panels.is_empty() {
+        if bounds.is_empty() {
             (lo, hi) = ([0.0; 2], [0.0; 2]);
         }
         let n = |k: usize| (((hi[k] - lo[k]) / GRID_CELL).floor() as usize + 1).min(4096);
@@ -819,9 +828,9 @@ impl PanelGrid {
         let cell = |v: f64, k: usize, n: usize| {
             (((v - lo[k]) / GRID_CELL).floor().max(0.0) as usize).min(n - 1)
         };
-        for (i, w) in panels.iter().enumerate() {
-            let (x0, x1) = (w.a[0].min(w.b[0]) - margin, w.a[0].max(w.b[0]) + margin);
-            let (y0, y1) = (w.a[1].min(w.b[1]) - margin, w.a[1].max(w.b[1]) + margin);
+        for (i, r) in bounds.iter().enumerate() {
+            let (x0, x1) = (r[0] - margin, r[2] + margin);
+            let (y0, y1) = (r[1] - margin, r[3] + margin);
             for cy in cell(y0, 1, ny)..=cell(y1, 1, ny) {
                 for cx in cell(x0, 0, nx)..=cell(x1, 0, nx) {
                     cells[cy * nx + cx].push(i as u32);
@@ -1000,6 +1009,14 @@ pub fn apply_edge(delta: f64, shadow: bool, gain: &mut [f64; NUM_BANDS]) {
     }
     for (b, g) in gain.iter_mut().enumerate() {
         *g *= fade * edge_gain(delta, shadow, BANDS_HZ[b]);
+    }
+}
+
+/// Multiplies `gain` by the shadow-side edge term of a detour `delta` per band, unfaded (the
+/// direct sound's diffracted path and a box top it goes over).
+fn apply_shadow(delta: f64, gain: &mut [f64; NUM_BANDS]) {
+    for (b, v) in gain.iter_mut().enumerate() {
+        *v *= edge_gain(delta, true, BANDS_HZ[b]);
     }
 }
 
@@ -1203,9 +1220,7 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
     let mut gain: [f64; NUM_BANDS] = std::array::from_fn(|b| air[b] / len);
     for w in pts.windows(3) {
         let delta = geom::dist(w[0], w[1]) + geom::dist(w[1], w[2]) - geom::dist(w[0], w[2]);
-        for (b, v) in gain.iter_mut().enumerate() {
-            *v *= edge_gain(delta, true, BANDS_HZ[b]);
-        }
+        apply_shadow(delta, &mut gain);
     }
     // Each leg also passes other edges on their lit side (a leg that grazes the next edge is
     // at that edge's shadow boundary, where its level must meet the path bent around it).
@@ -1289,13 +1304,7 @@ mod tests {
     fn detour_reach_never_rejects_a_short_detour() {
         // Any point v whose detour |p v| + |v q| - |p q| is below `max` must pass the plan test
         // (pseudo-random segments, points and heights, many near the boundary).
-        let mut x = 0x2545_F491_4F6C_DD1Du64;
-        let mut rnd = move || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            (x >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rnd = crate::util::xorshift_unit(0x2545_F491_4F6C_DD1D);
         let (mut short, mut rejected) = (0, 0);
         for _ in 0..200_000 {
             let p = [8.0 * rnd(), 8.0 * rnd(), 3.0 * rnd()];
