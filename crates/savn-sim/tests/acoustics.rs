@@ -745,16 +745,19 @@ fn occluded_pairs_do_not_change_when_shifted_by_a_millimetre() {
     // Early energy: the leaks are gone; junctions (a reflection point right under a wall or at
     // a T, a reflection at a wall end, a direct path through a junction) read the mean of their
     // sides; floor and ceiling points next to a wall between their legs, and wall points next
-    // to an end or a T's foot, have a 5 cm footprint; convex corners diffract; a leg bends
-    // around the nearest edge it can (walls decide, furniture attenuates by its top); the
-    // source's first walls are those it reaches by a leg, bent or not; a free end on the way
-    // through other walls blends. Measured on these 8 scenes: 0.14 % of pairs >= 1 dB (11 of
-    // 7 993, the largest 2.4 dB) and none >= 3 dB (0.55 % / 0.21 % before the wall footprint
-    // and the bent pruning, 0.98 % / 0.40 % before the floor footprint and corners, 2.1 % /
-    // 1.0 % before the junction rules; issue 9 found 18.6 % > 3 dB on the old engine): not yet
-    // the < 1 dB for every pair the issue asks (what is left: docs/acoustics.md).
+    // to either end or a T's foot, have a 5 cm footprint; convex corners diffract; a leg bends
+    // around the nearest edge it can, a jamb or a lintel's bottom edge (walls decide); it
+    // passes furniture by the edges of the box, over its top or around its side, and keeps
+    // the lit-side term of every edge it passes; the source's first walls are those it
+    // reaches by a leg, bent or not; a free end on the way through other walls blends.
+    // Measured on these 8 scenes: 0.04 % of pairs >= 1 dB (3 of 7 993, the largest 1.4 dB) and
+    // none >= 3 dB (0.14 % / 0 with furniture cutting legs and only the nearest edge's lit
+    // term, 0.55 % / 0.21 % before the wall footprint and the bent pruning, 0.98 % / 0.40 %
+    // before the floor footprint and corners, 2.1 % / 1.0 % before the junction rules; issue 9
+    // found 18.6 % > 3 dB on the old engine): not yet the < 1 dB for every pair the issue asks
+    // (what is left: docs/acoustics.md).
     assert!(
-        f1 < 0.002 && early_3db == 0,
+        f1 < 0.0006 && early_3db == 0,
         "early energy of {pairs} occluded pairs: {f1:.4} differ by >= 1 dB, {f3:.4} by >= 3 dB"
     );
 }
@@ -845,6 +848,77 @@ fn a_leg_over_a_box_is_continuous_across_the_shadow_boundary_of_a_jamb() {
         assert!(
             with < without - 1.0,
             "y = {y}: {with:.2} vs {without:.2} dB"
+        );
+    }
+}
+
+#[test]
+fn level_is_continuous_across_the_vertical_edge_of_a_tall_box() {
+    // A wardrobe [3, 4] x [1, 3], 2 m tall, in an empty 8 x 6 m room; from the source at
+    // (1, 3.5) its corner (4, 3) bounds its shadow, whose edge meets x = 6 at y = 2.67. A
+    // receiver walking along x = 6 crosses the box's shadow boundary below its top: past the
+    // vertical edge, the sound bends around it (and over the top), so neither the direct sound
+    // nor a reflection leg may switch there between unobstructed and blocked.
+    let h = 3.0;
+    let walls = vec![
+        wall([0.0, 0.0], [8.0, 0.0], h, "plaster"),
+        wall([8.0, 0.0], [8.0, 6.0], h, "plaster"),
+        wall([8.0, 6.0], [0.0, 6.0], h, "plaster"),
+        wall([0.0, 6.0], [0.0, 0.0], h, "plaster"),
+    ];
+    let rooms = vec![room("a", [0.0, 0.0], [8.0, 6.0])];
+    let wardrobe = savn_sim::scene::FurnitureBox {
+        label: "wardrobe".into(),
+        min: [3.0, 1.0],
+        max: [4.0, 3.0],
+        height: 2.0,
+        material: "wood".into(),
+    };
+    let scene = |boxes: Vec<savn_sim::scene::FurnitureBox>| {
+        Scene::new(
+            "wardrobe",
+            "custom",
+            h,
+            "ceiling_plaster",
+            walls.clone(),
+            vec![],
+            boxes,
+            rooms.clone(),
+            vec![],
+        )
+        .unwrap()
+    };
+    let (with, without) = (scene(vec![wardrobe]), scene(vec![]));
+    let src = [1.0, 3.5, 1.5];
+    let ys: Vec<f64> = (0..=60).map(|i| 2.37 + 0.01 * f64::from(i)).collect();
+    let (worst, at, lv) = worst_step(&ys, |y| direct_level_db(&with, src, [6.0, y, 1.5]));
+    assert!(
+        worst < 1.0,
+        "direct sound jumps {worst:.2} dB between y = {at:.2} and {:.2} m",
+        at + 0.01
+    );
+    // The box is there: 0.3 m into its shadow the level is below free field.
+    let free = direct_level_db(&without, src, [6.0, 2.37, 1.5]);
+    assert!(
+        lv[0] < free - 3.0,
+        "{:.1} vs free field {free:.1} dB",
+        lv[0]
+    );
+    // A reflection leg along the same line: kept on both sides, its gain continuous.
+    let g = Geometry::new(&with);
+    for b in [0, 3, 6] {
+        let (worst, at, _) = worst_step(&ys, |y| {
+            let mut gain = [1.0; NUM_BANDS];
+            assert!(
+                g.leg(src, [6.0, y, 1.5], [usize::MAX; 2], &mut gain),
+                "y = {y}"
+            );
+            20.0 * gain[b].log10()
+        });
+        assert!(
+            worst < 1.0,
+            "band {b}: the leg's gain jumps {worst:.2} dB between y = {at:.2} and {:.2} m",
+            at + 0.01
         );
     }
 }

@@ -1,11 +1,13 @@
 //! Specular early reflections by the image-source method over walls (two-sided vertical quads),
 //! the floor and the ceiling. The image tree depends only on the source; every path is
 //! validated per receiver by backtracing: each reflection point must lie on its surface and
-//! every segment of the path must be free of walls, lintels and furniture.
+//! every segment of the path must be free of walls and lintels (or bent around an edge);
+//! furniture attenuates a segment by its edges and takes it away only deep in its shadow.
 //!
 //! Pruning: a wall is reflected first only if the source reaches some sample point of it by a
 //! leg (`Geometry::leg`: straight, or bent around an edge past a jamb or over a lintel), and a
-//! wall follows another only if some sample points of the two see each other; floor and
+//! wall follows another only if some sample points of the two see each other past walls and
+//! lintels (furniture does not prune: a leg past it is attenuated, not cut); floor and
 //! ceiling reflections in between leave the path's plan straight, so the test is the same
 //! whichever order the commuting reflections come in (a path C-W and its twin W-C through a
 //! wall's top corner are kept or pruned together). Images farther than the RIR length are
@@ -59,7 +61,7 @@ pub fn wall_visibility(g: &Geometry) -> Vec<bool> {
         for j in i + 1..n {
             let seen = samples[i]
                 .iter()
-                .any(|&p| samples[j].iter().any(|&q| !g.blocked(p, q)));
+                .any(|&p| samples[j].iter().any(|&q| !g.panel_blocks(p, q)));
             vis[i * n + j] = seen;
             vis[j * n + i] = seen;
         }
@@ -235,9 +237,10 @@ impl ImageTree {
     /// either side of it, half each, as a junction is. At s = w the path alone. Only the
     /// nearest such wall of the first such point counts; a point on two panels (a T, a corner)
     /// is left to the junction rule of [`ImageTree::path_energy`]. A wall reflection point
-    /// near a [`WallSplit`] of its wall (an end without an edge, a T's foot) gets the same
-    /// footprint across the split, along the wall: past an end the mirrored point reflects
-    /// nothing, so the path fades out over the footprint (`spot_split`).
+    /// near a [`WallSplit`] of its wall (either end, a T's foot) gets the same footprint
+    /// across the split, along the wall: past an end without an edge the mirrored point
+    /// reflects nothing, so the path fades out over the footprint; past a jamb, a free end or
+    /// a convex corner it is the path faded by the edge (`spot_split`).
     fn spot_energy(
         &self,
         g: &Geometry,
@@ -268,8 +271,8 @@ impl ImageTree {
     /// The first reflection point of `chain`'s path at `receiver` that lies within
     /// [`SPOT_HALF_WIDTH`] of a line that switches the path: for a floor or ceiling point, a
     /// panel whose line runs between the point's two neighbours on the path (the nearest
-    /// such); for a wall point, a [`WallSplit`] of its wall on the face the path meets (an end
-    /// without an edge, the foot of a wall standing on it; the nearest). Its chain step, the
+    /// such); for a wall point, a [`WallSplit`] of its wall on the face the path meets (an end,
+    /// the foot of a wall standing on it; the nearest). Its chain step, the
     /// plan offsets of the point's two traces (none and the mirror image across that line; on
     /// the line, either side of it) and the share of the first. Pure geometry, no visibility
     /// tests; `pts` is scratch space.

@@ -43,11 +43,14 @@ pub struct Panel {
     pub material: usize,
 }
 
-/// A point along a wall where a specular reflection on it switches without a diffraction
-/// edge to fade it: an end shared with other walls (a corner, a T, a collinear neighbour),
-/// the closed face of a convex corner, or the foot of another wall standing on it (a T's
-/// stem, which cuts off the paths on its face). A reflection within [`SPOT_HALF_WIDTH`] of
-/// one is given a footprint across it (`ImageTree::spot_energy`).
+/// A point along a wall where a specular reflection on it switches: either end (shared with
+/// other walls, a jamb, a free end, a convex corner), or the foot of another wall standing on
+/// it (a T's stem, which cuts off the paths on its face). A reflection within
+/// [`SPOT_HALF_WIDTH`] of one is given a footprint across it (`ImageTree::spot_energy`). At an
+/// end with a diffraction edge the reflection also fades across the edge's boundary; the
+/// footprint matters where a leg from the reflection point is cut on one side of the end
+/// and not on the other (a leg that must pass the same edge again, which a leg bent around
+/// one edge cannot), which the edge's fade alone leaves as a step.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct WallSplit {
     /// Where along the wall, as the parameter of `a + u (b - a)`.
@@ -143,6 +146,13 @@ const LIT_MAX: f64 = 0.27;
 pub const LEG_SHADOW_MAX: f64 = 0.5;
 /// ... with full weight up to this detour, then a raised-cosine fade to nothing at the maximum.
 pub const LEG_SHADOW_FADE: f64 = 0.25;
+/// A reflection leg cut by furniture is kept, over or around it, up to this detour (metres),
+/// faded out from [`BOX_SHADOW_FADE`]: the shadow of a piece of furniture is shallow next to a
+/// wall's (it is the floor-standing obstacle a path grazes), and a path through it deeper
+/// than this is 15 dB down at 1 kHz already.
+pub const BOX_SHADOW_MAX: f64 = 0.15;
+/// ... with full weight up to this detour.
+pub const BOX_SHADOW_FADE: f64 = 0.05;
 /// Parametric tolerance excluding a segment's own end points from occlusion tests.
 const T_EPS: f64 = 1e-6;
 /// Distance (metres) within which a path vertex counts as lying on a panel (0.1 mm): above the
@@ -267,7 +277,7 @@ impl Geometry {
                 })
             })
             .collect();
-        let wall_splits = wall_splits(scene, &wall_apex);
+        let wall_splits = wall_splits(scene);
         let normals = panels
             .iter()
             .map(|w| {
@@ -363,41 +373,7 @@ impl Geometry {
 
     /// Whether any furniture box blocks the open segment p-q.
     pub fn box_blocks(&self, p: P3, q: P3) -> bool {
-        let d = geom::sub(xy(q), xy(p));
-        let low = p[2].min(q[2]);
-        let (lo, hi) = (
-            [p[0].min(q[0]), p[1].min(q[1])],
-            [p[0].max(q[0]), p[1].max(q[1])],
-        );
-        self.boxes.iter().any(|b| {
-            // The segment runs above the box, or its plan bounds miss the footprint.
-            if low >= b.height
-                || hi[0] < b.min[0]
-                || lo[0] > b.max[0]
-                || hi[1] < b.min[1]
-                || lo[1] > b.max[1]
-            {
-                return false;
-            }
-            let (t0, t1) = if geom::norm(d) < 1e-12 {
-                if geom::point_in_rect(xy(p), b.min, b.max) {
-                    (0.0, 1.0)
-                } else {
-                    return false;
-                }
-            } else {
-                match geom::ray_rect(xy(p), d, b.min, b.max) {
-                    Some((a, c)) => (a.max(T_EPS), c.min(1.0 - T_EPS)),
-                    None => return false,
-                }
-            };
-            if t0 >= t1 {
-                return false;
-            }
-            let z0 = p[2] + t0 * (q[2] - p[2]);
-            let z1 = p[2] + t1 * (q[2] - p[2]);
-            z0.min(z1) < b.height
-        })
+        self.boxes.iter().any(|b| box_cut(b, p, q).is_some())
     }
 
     /// Whether anything (panel or box) blocks the open segment p-q.
@@ -633,51 +609,10 @@ impl Geometry {
         tl
     }
 
-    /// The box top the segment p-q passes closest to (for the over-the-top diffraction): the
-    /// top edge point under (or over) the lowest point of the segment above each footprint it
-    /// crosses, the one with the smallest clearance (negative when the segment goes through
-    /// the box). Returns that point.
-    fn box_top(&self, p: P3, q: P3) -> Option<P3> {
-        let d = geom::sub(xy(q), xy(p));
-        let (lo, hi) = (
-            [p[0].min(q[0]), p[1].min(q[1])],
-            [p[0].max(q[0]), p[1].max(q[1])],
-        );
-        let mut best: Option<(f64, P3)> = None;
-        for b in &self.boxes {
-            // The plan bounds miss the footprint: the segment crosses no part of it.
-            if hi[0] < b.min[0] || lo[0] > b.max[0] || hi[1] < b.min[1] || lo[1] > b.max[1] {
-                continue;
-            }
-            if let Some((t0, t1)) = geom::ray_rect(xy(p), d, b.min, b.max) {
-                let (t0, t1) = (t0.max(0.0), t1.min(1.0));
-                if t0 >= t1 {
-                    continue;
-                }
-                let t = if q[2] < p[2] { t1 } else { t0 };
-                let z = p[2] + t * (q[2] - p[2]);
-                let clear = z - b.height;
-                if best.is_none_or(|(c, _)| clear < c) {
-                    let top = [p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1]), b.height];
-                    best = Some((clear, top));
-                }
-            }
-        }
-        best.map(|b| b.1)
-    }
-
     /// Detour (metres) of the path p -> vertical edge k -> q over the straight p-q, and the
     /// point on the edge the detour passes (the edge runs from the floor to `apex_top[k]`).
     pub fn edge_detour(&self, p: P3, q: P3, k: usize) -> (f64, P3) {
-        let e = self.apexes[k];
-        let (dp, dq) = (geom::dist(xy(p), e), geom::dist(xy(q), e));
-        let z = if dp + dq > 1e-12 {
-            p[2] + (q[2] - p[2]) * dp / (dp + dq)
-        } else {
-            p[2]
-        };
-        let v = [e[0], e[1], z.clamp(0.0, self.apex_top[k])];
-        (dist3(p, v) + dist3(v, q) - dist3(p, q), v)
+        vertical_edge_detour(p, q, self.apexes[k], self.apex_top[k])
     }
 
     /// The smallest detour below `max` of an edge for the segment p-q, leaving out the edges in
@@ -693,9 +628,9 @@ impl Geometry {
         behind: impl Fn(P3) -> bool,
     ) -> Option<f64> {
         let mut best: Option<f64> = None;
-        let reach = detour_reach(p, q, max);
+        let reach = EdgeReach::new(p, q, max);
         for k in 0..self.apexes.len() {
-            if skip.contains(&k) || !reach(self.apexes[k]) {
+            if skip.contains(&k) || !reach.near(self.apexes[k]) {
                 continue;
             }
             let (delta, v) = self.edge_detour(p, q, k);
@@ -703,7 +638,7 @@ impl Geometry {
                 continue;
             }
             let at = [self.edges[k][0], self.edges[k][1], v[2]];
-            // Walls only: furniture under a bent part attenuates by its top, it does not
+            // Walls only: furniture under a bent part attenuates by its edges, it does not
             // take the edge away (a box grazing the part to the edge switched the leg).
             if in_sight(k) && (self.panel_blocks(p, at) || self.panel_blocks(at, q) || behind(at)) {
                 continue;
@@ -713,17 +648,18 @@ impl Geometry {
         best
     }
 
-    /// Lit-side edge and box-top attenuation of a segment p-q that no wall cuts, multiplied
-    /// into `gain` (amplitude per band): the nearest edge's lit-side term and the nearest box
-    /// top's term (`Geometry::box_term`; `through_box`: a box cuts the segment).
+    /// Edge and furniture attenuation of a segment p-q that no wall cuts, multiplied into
+    /// `gain` (amplitude per band): the nearest wall edge's lit-side term and the furniture's
+    /// terms ([`Geometry::box_term`]; `leg`: a reflection leg, whose way around furniture fades
+    /// out). False when furniture takes a leg away.
     pub fn lit_attenuation(
         &self,
         p: P3,
         q: P3,
         skip: [usize; 2],
-        through_box: bool,
+        leg: bool,
         gain: &mut [f64; NUM_BANDS],
-    ) {
+    ) -> bool {
         // The nearest edge passed on its lit side within LIT_MAX (farther ones attenuate
         // nothing). A convex corner counts only when the segment passes it on its open side,
         // its diffraction point in sight of both ends (a segment inside the corner's room, on
@@ -732,37 +668,71 @@ impl Geometry {
         if let Some(delta) = self.nearest_edge(p, q, skip, LIT_MAX, corner, |_| false) {
             apply_edge(delta, false, gain);
         }
-        self.box_term(p, q, through_box, gain);
+        self.box_term(p, q, leg, gain)
     }
 
-    /// The over-the-top term of the box top the segment p-q passes closest to: Maekawa's
-    /// shadow term when a box cuts the segment (`through`), the lit-side term otherwise.
-    fn box_term(&self, p: P3, q: P3, through: bool, gain: &mut [f64; NUM_BANDS]) {
-        let Some(top) = self.box_top(p, q) else {
-            return;
-        };
-        let delta = dist3(p, top) + dist3(top, q) - dist3(p, q);
-        if through {
-            apply_shadow(delta, gain);
-        } else {
-            apply_edge(delta, false, gain);
+    /// The furniture's edge terms for the segment p-q, multiplied into `gain`: per box, when it
+    /// cuts the segment, the shadow-side term of the shortest way over its top or around its
+    /// side ([`box_detour`]); otherwise the lit-side term of the nearer of its vertical edges
+    /// and the rim of its top where the segment crosses the footprint in plan, nothing beyond
+    /// [`LIT_MAX`]. The two meet at the box's shadow boundary, past a vertical edge as over
+    /// the top, so a segment that starts to graze a box loses no step. (A segment above the
+    /// top leaving the footprint through a side, away from a corner, still drops the rim's
+    /// term: the top's horizontal edges are not traced along.) For a reflection leg (`leg`) the shadow term fades
+    /// out from [`BOX_SHADOW_FADE`] and the leg is lost (false) at [`BOX_SHADOW_MAX`]; the direct
+    /// sound keeps the unfaded term.
+    fn box_term(&self, p: P3, q: P3, leg: bool, gain: &mut [f64; NUM_BANDS]) -> bool {
+        // Only edges within the detour ellipsoid's semi-minor axis of the segment can be
+        // passed within LIT_MAX (see `EdgeReach`); a box that cuts it is within that too.
+        let len = dist3(p, q);
+        let near = EdgeReach::new(p, q, LIT_MAX);
+        let low = p[2].min(q[2]);
+        for b in &self.boxes {
+            if low > b.height + near.radius || !near.overlaps(b.min, b.max) {
+                continue;
+            }
+            if let Some(cut) = box_cut(b, p, q) {
+                let delta = box_detour(b, p, q, cut);
+                if !leg {
+                    apply_shadow(delta, gain);
+                } else if delta >= BOX_SHADOW_MAX {
+                    return false;
+                } else {
+                    apply_faded(delta, BOX_SHADOW_FADE, BOX_SHADOW_MAX, gain);
+                }
+            } else {
+                // Over the top: the rim where the segment crosses the footprint lowest; past
+                // the side: the vertical edges within reach.
+                let mut delta = match geom::ray_rect(xy(p), geom::sub(xy(q), xy(p)), b.min, b.max) {
+                    Some((t0, t1)) if t0.max(0.0) < t1.min(1.0) => {
+                        let rim = rim_point(b, p, q, (t0.max(0.0), t1.min(1.0)));
+                        dist3(p, rim) + dist3(rim, q) - len
+                    }
+                    _ => f64::INFINITY,
+                };
+                for c in geom::rect_corners(b.min, b.max) {
+                    if near.near(c) {
+                        delta = delta.min(vertical_edge_detour(p, q, c, b.height).0);
+                    }
+                }
+                apply_edge(delta, false, gain);
+            }
         }
+        true
     }
 
     /// One leg p-q of a reflected path: its edge attenuation multiplied into `gain`; false if
-    /// the leg is blocked. An unobstructed leg gets the lit-side terms of
-    /// [`Geometry::lit_attenuation`]; a leg cut only by walls is bent around the nearest edge with a detour below
-    /// [`LEG_SHADOW_MAX`] around which both parts of the bent leg are free (shadow-side term,
-    /// faded).
+    /// the leg is blocked. A leg no wall cuts gets the lit-side terms of
+    /// [`Geometry::lit_attenuation`]; a leg cut by walls is bent around the nearest edge with a
+    /// detour below [`LEG_SHADOW_MAX`] around which both parts of the bent leg are free of
+    /// walls (shadow-side term, faded). Furniture attenuates either by its edge terms
+    /// ([`Geometry::box_term`] on the straight p-q) and takes the leg away only when the way
+    /// over or around it is as long as a bent leg may be.
     /// Edges in `skip` (those whose reflection boundary an end point's reflection already
     /// accounts for; `usize::MAX` for none) are left out.
     pub fn leg(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) -> bool {
-        if self.box_blocks(p, q) {
-            return false;
-        }
         if !self.panel_blocks(p, q) {
-            self.lit_attenuation(p, q, skip, false, gain);
-            return true;
+            return self.lit_attenuation(p, q, skip, true, gain);
         }
         // The nearest edge the leg can bend around (both parts free): with two edges at
         // about the same detour (the two jambs of a door), a millimetre must not switch the
@@ -783,11 +753,125 @@ impl Geometry {
             return false;
         };
         apply_edge(delta, true, gain);
-        // A box top passed on its lit side attenuates the bent leg as it does the free one:
-        // at the shadow boundary the two are the same leg.
-        self.box_term(p, q, false, gain);
-        true
+        // Furniture attenuates the bent leg as it does the free one: at the shadow boundary
+        // the two are the same leg.
+        self.box_term(p, q, true, gain)
     }
+}
+
+/// Where furniture box `b` cuts the open segment p-q: the segment's parameters of entry and
+/// exit of the footprint (within [0, 1]), None when it misses the box or passes over it.
+fn box_cut(b: &BoxObstacle, p: P3, q: P3) -> Option<(f64, f64)> {
+    // The segment runs above the box, or its plan bounds miss the footprint.
+    if p[2].min(q[2]) >= b.height
+        || p[0].max(q[0]) < b.min[0]
+        || p[0].min(q[0]) > b.max[0]
+        || p[1].max(q[1]) < b.min[1]
+        || p[1].min(q[1]) > b.max[1]
+    {
+        return None;
+    }
+    let d = geom::sub(xy(q), xy(p));
+    let (t0, t1) = if geom::norm(d) < 1e-12 {
+        if !geom::point_in_rect(xy(p), b.min, b.max) {
+            return None;
+        }
+        (0.0, 1.0)
+    } else {
+        let (a, c) = geom::ray_rect(xy(p), d, b.min, b.max)?;
+        (a.max(T_EPS), c.min(1.0 - T_EPS))
+    };
+    if t0 >= t1 {
+        return None;
+    }
+    let z0 = p[2] + t0 * (q[2] - p[2]);
+    let z1 = p[2] + t1 * (q[2] - p[2]);
+    (z0.min(z1) < b.height).then_some((t0, t1))
+}
+
+/// The point of box `b`'s top rim above where the segment p-q is lowest in the footprint, which
+/// it enters and leaves at the parameters `t0`, `t1`.
+fn rim_point(b: &BoxObstacle, p: P3, q: P3, (t0, t1): (f64, f64)) -> P3 {
+    let t = if q[2] < p[2] { t1 } else { t0 };
+    [p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1]), b.height]
+}
+
+/// Detour (metres) of the path p -> vertical edge -> q over the straight p-q for the edge at
+/// plan point `e` from the floor up to `top`, and the point on the edge the detour passes.
+fn vertical_edge_detour(p: P3, q: P3, e: P2, top: f64) -> (f64, P3) {
+    let (dp, dq) = (geom::dist(xy(p), e), geom::dist(xy(q), e));
+    let z = if dp + dq > 1e-12 {
+        p[2] + (q[2] - p[2]) * dp / (dp + dq)
+    } else {
+        p[2]
+    };
+    let v = [e[0], e[1], z.clamp(0.0, top)];
+    (dist3(p, v) + dist3(v, q) - dist3(p, q), v)
+}
+
+/// Detour (metres) of the shortest way over or around box `b` for the segment p-q it cuts
+/// (footprint entered and left at `cut`): over the top, through the point of the top's rim
+/// above where the segment is lowest in the footprint; around the side, along the shorter
+/// of the two chains of the convex hull of p, q and the footprint's corners (the taut string
+/// past the vertical edges, its height rising evenly along it), when both ends lie outside the
+/// footprint. At a vertical edge or the rim the detour falls to 0 as the cut vanishes.
+fn box_detour(b: &BoxObstacle, p: P3, q: P3, (t0, t1): (f64, f64)) -> f64 {
+    let straight = dist3(p, q);
+    let t = if q[2] < p[2] { t1 } else { t0 };
+    let top = [p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1]), b.height];
+    let mut best = dist3(p, top) + dist3(top, q) - straight;
+    let inside = |v: P2| geom::point_in_rect(v, b.min, b.max);
+    if !inside(xy(p)) && !inside(xy(q)) {
+        if let Some(routes) = hull_routes(xy(p), xy(q), geom::rect_corners(b.min, b.max)) {
+            let dz = q[2] - p[2];
+            for plan in routes {
+                best = best.min((plan * plan + dz * dz).sqrt() - straight);
+            }
+        }
+    }
+    best.max(0.0)
+}
+
+/// The plan lengths of the two ways from `p` to `q` around the convex polygon `corners` (p and
+/// q outside it, the segment between them crossing it): the two chains between p and q of the
+/// convex hull of all the points (Andrew's monotone chain). None when p or q is not a hull
+/// vertex.
+fn hull_routes(p: P2, q: P2, corners: [P2; 4]) -> Option<[f64; 2]> {
+    let mut pts = [p, q, corners[0], corners[1], corners[2], corners[3]];
+    pts.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    let turn = |o: P2, a: P2, b: P2| geom::cross(geom::sub(a, o), geom::sub(b, o));
+    let mut hull = [[0.0; 2]; 12];
+    let mut n = 0;
+    for &v in &pts {
+        while n >= 2 && turn(hull[n - 2], hull[n - 1], v) <= 0.0 {
+            n -= 1;
+        }
+        hull[n] = v;
+        n += 1;
+    }
+    let lower = n + 1;
+    for &v in pts[..5].iter().rev() {
+        while n >= lower && turn(hull[n - 2], hull[n - 1], v) <= 0.0 {
+            n -= 1;
+        }
+        hull[n] = v;
+        n += 1;
+    }
+    // The last point closes the loop at the first.
+    n -= 1;
+    let hull = &hull[..n];
+    let ip = hull.iter().position(|&v| v == p)?;
+    let iq = hull.iter().position(|&v| v == q)?;
+    let walk = |from: usize, to: usize| {
+        let (mut len, mut i) = (0.0, from);
+        while i != to {
+            let j = (i + 1) % n;
+            len += geom::dist(hull[i], hull[j]);
+            i = j;
+        }
+        len
+    };
+    Some([walk(ip, iq), walk(iq, ip)])
 }
 
 /// Half-width (metres) of the footprint given a floor or ceiling reflection next to a wall that
@@ -861,33 +945,58 @@ impl PanelGrid {
     }
 }
 
-/// A cheap necessary test for an edge's detour to stay below `max` on the segment p-q: the
+/// Cheap necessary tests for an edge's detour to stay below `max` on the segment p-q: the
 /// points with |p v| + |v q| < |p q| + max fill an ellipsoid of semi-minor axis
-/// b = sqrt(max (2 |p q| + max)) / 2 around the segment, none farther than b from it, and an
-/// edge's plan distance from the segment's plan is at most its 3-D distance. Returns a test
-/// of plan points (true: the detour may be below `max`).
-fn detour_reach(p: P3, q: P3, max: f64) -> impl Fn(P2) -> bool {
-    let len = dist3(p, q);
-    // 1e-9 of slack for rounding at the boundary.
-    let b2 = max * (2.0 * len + max) / 4.0 * (1.0 + 1e-9) + 1e-12;
-    let (a, d) = (xy(p), geom::sub(xy(q), xy(p)));
-    let dd = geom::dot(d, d);
-    move |e: P2| {
-        let w = geom::sub(e, a);
-        let t = if dd > 0.0 {
-            (geom::dot(w, d) / dd).clamp(0.0, 1.0)
+/// b = sqrt(max (2 |p q| + max)) / 2 around the segment, none farther than b from it, and a
+/// point's plan distance from the segment's plan is at most its 3-D distance.
+struct EdgeReach {
+    /// b, with 1e-9 of slack for rounding at the boundary.
+    radius: f64,
+    a: P2,
+    d: P2,
+    dd: f64,
+    /// The segment's plan bounds grown by b.
+    lo: P2,
+    hi: P2,
+}
+
+impl EdgeReach {
+    fn new(p: P3, q: P3, max: f64) -> EdgeReach {
+        let len = dist3(p, q);
+        let (a, d) = (xy(p), geom::sub(xy(q), xy(p)));
+        let radius = (max * (2.0 * len + max) / 4.0 * (1.0 + 1e-9) + 1e-12).sqrt();
+        EdgeReach {
+            radius,
+            a,
+            d,
+            dd: geom::dot(d, d),
+            lo: [p[0].min(q[0]) - radius, p[1].min(q[1]) - radius],
+            hi: [p[0].max(q[0]) + radius, p[1].max(q[1]) + radius],
+        }
+    }
+
+    /// Whether the plan rectangle [min, max] overlaps the segment's plan bounds grown by b.
+    fn overlaps(&self, min: P2, max: P2) -> bool {
+        self.hi[0] >= min[0] && self.lo[0] <= max[0] && self.hi[1] >= min[1] && self.lo[1] <= max[1]
+    }
+
+    /// Whether the plan point `e` (a vertical edge's) lies within b of the segment's plan
+    /// (true: the detour may be below `max`).
+    fn near(&self, e: P2) -> bool {
+        let w = geom::sub(e, self.a);
+        let t = if self.dd > 0.0 {
+            (geom::dot(w, self.d) / self.dd).clamp(0.0, 1.0)
         } else {
             0.0
         };
-        let r = geom::sub(w, geom::scale(d, t));
-        geom::dot(r, r) <= b2
+        let r = geom::sub(w, geom::scale(self.d, t));
+        geom::dot(r, r) <= self.radius * self.radius
     }
 }
 
-/// The [`WallSplit`]s of every wall: its ends that diffract nothing on a face (shared with
-/// other walls; the closed face of a convex corner), and the feet of the walls that end on
-/// it away from its ends, on the face each stands on.
-fn wall_splits(scene: &Scene, wall_apex: &[[Option<(usize, i8)>; 2]]) -> Vec<Vec<WallSplit>> {
+/// The [`WallSplit`]s of every wall: its two ends, on both faces, and the feet of the walls
+/// that end on it away from its ends, on the face each stands on.
+fn wall_splits(scene: &Scene) -> Vec<Vec<WallSplit>> {
     scene
         .walls
         .iter()
@@ -896,15 +1005,10 @@ fn wall_splits(scene: &Scene, wall_apex: &[[Option<(usize, i8)>; 2]]) -> Vec<Vec
             let sv = geom::sub(w.b, w.a);
             let len2 = geom::dot(sv, sv).max(1e-12);
             let mut out = Vec::new();
-            for (end, u) in [(0, 0.0), (1, 1.0)] {
-                let face = match wall_apex[i][end] {
-                    None => 0,
-                    Some((_, 0)) => continue,
-                    Some((_, side)) => -side,
-                };
+            for u in [0.0, 1.0] {
                 out.push(WallSplit {
                     u,
-                    face,
+                    face: 0,
                     top: w.height,
                 });
             }
@@ -998,17 +1102,26 @@ fn convex_corners(scene: &Scene) -> Vec<(P2, P2, f64)> {
 /// [`LEG_SHADOW_FADE`] and [`LEG_SHADOW_MAX`], for bent reflection legs and reflections past a
 /// wall's end. The caller drops the path when `delta >= LEG_SHADOW_MAX`.
 pub fn apply_edge(delta: f64, shadow: bool, gain: &mut [f64; NUM_BANDS]) {
-    let fade = if !shadow || delta <= LEG_SHADOW_FADE {
+    if shadow {
+        apply_faded(delta, LEG_SHADOW_FADE, LEG_SHADOW_MAX, gain);
+    } else if delta < LIT_MAX {
+        for (b, g) in gain.iter_mut().enumerate() {
+            *g *= edge_gain(delta, false, BANDS_HZ[b]);
+        }
+    }
+}
+
+/// Multiplies the shadow-side term of a detour `delta` into `gain`, faded out (raised cosine
+/// in energy) from full weight at `from` to nothing at `max`.
+fn apply_faded(delta: f64, from: f64, max: f64, gain: &mut [f64; NUM_BANDS]) {
+    let fade = if delta <= from {
         1.0
     } else {
-        let u = ((delta - LEG_SHADOW_FADE) / (LEG_SHADOW_MAX - LEG_SHADOW_FADE)).min(1.0);
+        let u = ((delta - from) / (max - from)).min(1.0);
         (0.5 * (1.0 + (std::f64::consts::PI * u).cos())).sqrt()
     };
-    if !shadow && delta >= LIT_MAX {
-        return;
-    }
     for (b, g) in gain.iter_mut().enumerate() {
-        *g *= fade * edge_gain(delta, shadow, BANDS_HZ[b]);
+        *g *= fade * edge_gain(delta, true, BANDS_HZ[b]);
     }
 }
 
@@ -1175,8 +1288,7 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
         // Edges passed on their lit side, and over the top of a box on the way (its shadow
         // side when it cuts the line): the edge term whether or not a box is in the way, so
         // the line meets the path bent around the edge at its shadow boundary.
-        let through = g.box_blocks(s, receiver);
-        g.lit_attenuation(s, receiver, [usize::MAX; 2], through, &mut gain);
+        g.lit_attenuation(s, receiver, [usize::MAX; 2], false, &mut gain);
         out.push(Arrival {
             delay: dist3(s, receiver) / SPEED_OF_SOUND,
             gain,
@@ -1234,8 +1346,7 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
     // (Over a box on the way, as the direct sound: furniture does not cut an edge route.)
     for w in legs.windows(2) {
         let (p, q) = (w[0].0, w[1].0);
-        let through = g.box_blocks(p, q);
-        g.lit_attenuation(p, q, [w[0].1, w[1].1], through, &mut gain);
+        g.lit_attenuation(p, q, [w[0].1, w[1].1], false, &mut gain);
     }
     let last = chain[chain.len() - 1];
     out.push(Arrival {
@@ -1301,7 +1412,7 @@ mod tests {
     }
 
     #[test]
-    fn detour_reach_never_rejects_a_short_detour() {
+    fn edge_reach_never_rejects_a_short_detour() {
         // Any point v whose detour |p v| + |v q| - |p q| is below `max` must pass the plan test
         // (pseudo-random segments, points and heights, many near the boundary).
         let mut rnd = crate::util::xorshift_unit(0x2545_F491_4F6C_DD1D);
@@ -1316,7 +1427,7 @@ mod tests {
             let phi = std::f64::consts::TAU * rnd();
             let v = [mid[0] + r * phi.cos(), mid[1] + r * phi.sin(), 3.0 * rnd()];
             let delta = dist3(p, v) + dist3(v, q) - dist3(p, q);
-            let reach = detour_reach(p, q, max)(xy(v));
+            let reach = EdgeReach::new(p, q, max).near(xy(v));
             if delta < max {
                 short += 1;
                 assert!(

@@ -80,9 +80,14 @@ pub fn segment_segment_dist(a1: P2, a2: P2, b1: P2, b2: P2) -> f64 {
         .min(point_segment_dist(b2, a1, a2))
 }
 
+/// The four corners of an axis-aligned rectangle, counter-clockwise from `min`.
+pub fn rect_corners(min: P2, max: P2) -> [P2; 4] {
+    [min, [max[0], min[1]], max, [min[0], max[1]]]
+}
+
 /// The four edges of an axis-aligned rectangle, counter-clockwise from `min`.
 pub fn rect_edges(min: P2, max: P2) -> [(P2, P2); 4] {
-    let c = [min, [max[0], min[1]], max, [min[0], max[1]]];
+    let c = rect_corners(min, max);
     [(c[0], c[1]), (c[1], c[2]), (c[2], c[3]), (c[3], c[0])]
 }
 
