@@ -746,18 +746,17 @@ fn occluded_pairs_do_not_change_when_shifted_by_a_millimetre() {
     // a T, a reflection at a wall end, a direct path through a junction) read the mean of their
     // sides; floor and ceiling points next to a wall between their legs, and wall points next
     // to either end or a T's foot, have a 5 cm footprint; convex corners diffract; a leg bends
-    // around the nearest edge it can, a jamb or a lintel's bottom edge (walls decide); it
-    // passes furniture by the edges of the box, over its top or around its side, and keeps
-    // the lit-side term of every edge it passes; the source's first walls are those it
+    // around the nearest edge it can (walls decide); it passes furniture by the edges of the
+    // box, over its top or around its side; the source's first walls are those it
     // reaches by a leg, bent or not; a free end on the way through other walls blends.
-    // Measured on these 8 scenes: 0.04 % of pairs >= 1 dB (3 of 7 993, the largest 1.4 dB) and
-    // none >= 3 dB (0.14 % / 0 with furniture cutting legs and only the nearest edge's lit
-    // term, 0.55 % / 0.21 % before the wall footprint and the bent pruning, 0.98 % / 0.40 %
+    // Measured on these 8 scenes: 0.025 % of pairs >= 1 dB (2 of 7 993, the largest 2.5 dB)
+    // and none >= 3 dB (0.14 % / 0 with furniture cutting legs and no footprint at ends with an
+    // edge, 0.55 % / 0.21 % before the wall footprint and the bent pruning, 0.98 % / 0.40 %
     // before the floor footprint and corners, 2.1 % / 1.0 % before the junction rules; issue 9
     // found 18.6 % > 3 dB on the old engine): not yet the < 1 dB for every pair the issue asks
     // (what is left: docs/acoustics.md).
     assert!(
-        f1 < 0.0006 && early_3db == 0,
+        f1 < 0.0005 && early_3db == 0,
         "early energy of {pairs} occluded pairs: {f1:.4} differ by >= 1 dB, {f3:.4} by >= 3 dB"
     );
 }

@@ -688,7 +688,10 @@ impl Geometry {
         let near = EdgeReach::new(p, q, LIT_MAX);
         let low = p[2].min(q[2]);
         for b in &self.boxes {
-            if low > b.height + near.radius || !near.overlaps(b.min, b.max) {
+            if low > b.height + near.radius
+                || !near.overlaps(b.min, b.max)
+                || near.line_clear(b.min, b.max)
+            {
                 continue;
             }
             if let Some(cut) = box_cut(b, p, q) {
@@ -973,6 +976,18 @@ impl EdgeReach {
             lo: [p[0].min(q[0]) - radius, p[1].min(q[1]) - radius],
             hi: [p[0].max(q[0]) + radius, p[1].max(q[1]) + radius],
         }
+    }
+
+    /// Whether the plan rectangle [min, max] lies wholly farther than b from the segment's
+    /// line (its centre farther than b plus its half-diagonal).
+    fn line_clear(&self, min: P2, max: P2) -> bool {
+        if self.dd <= 0.0 {
+            return false;
+        }
+        let c = [0.5 * (min[0] + max[0]), 0.5 * (min[1] + max[1])];
+        let half = 0.5 * geom::dist(min, max);
+        let off = geom::cross(self.d, geom::sub(c, self.a)).abs() / self.dd.sqrt();
+        off > self.radius + half
     }
 
     /// Whether the plan rectangle [min, max] overlaps the segment's plan bounds grown by b.
