@@ -675,12 +675,12 @@ impl Geometry {
     /// cuts the segment, the shadow-side term of the shortest way over its top or around its
     /// side ([`box_detour`]); otherwise the lit-side term of the nearer of its vertical edges
     /// and the rim of its top where the segment crosses the footprint in plan, nothing beyond
-    /// [`LIT_MAX`]. The two meet at the box's shadow boundary, past a vertical edge as over
-    /// the top, so a segment that starts to graze a box loses no step. (A segment above the
-    /// top leaving the footprint through a side, away from a corner, still drops the rim's
-    /// term: the top's horizontal edges are not traced along.) For a reflection leg (`leg`) the shadow term fades
-    /// out from [`BOX_SHADOW_FADE`] and the leg is lost (false) at [`BOX_SHADOW_MAX`]; the direct
-    /// sound keeps the unfaded term.
+    /// [`LIT_MAX`]. The two meet at the box's shadow boundary, past a vertical edge as over the
+    /// top, so a segment that starts to graze a box loses no step. (A segment above the top
+    /// leaving the footprint through a side, away from a corner, still drops the rim's term:
+    /// the top's horizontal edges are not traced along.) For a reflection leg (`leg`) the
+    /// shadow term fades out from [`BOX_SHADOW_FADE`] and the leg is lost (false) at
+    /// [`BOX_SHADOW_MAX`]; the direct sound keeps the unfaded term.
     fn box_term(&self, p: P3, q: P3, leg: bool, gain: &mut [f64; NUM_BANDS]) -> bool {
         // Only edges within the detour ellipsoid's semi-minor axis of the segment can be
         // passed within LIT_MAX (see `EdgeReach`); a box that cuts it is within that too.
@@ -729,8 +729,8 @@ impl Geometry {
     /// [`Geometry::lit_attenuation`]; a leg cut by walls is bent around the nearest edge with a
     /// detour below [`LEG_SHADOW_MAX`] around which both parts of the bent leg are free of
     /// walls (shadow-side term, faded). Furniture attenuates either by its edge terms
-    /// ([`Geometry::box_term`] on the straight p-q) and takes the leg away only when the way
-    /// over or around it is as long as a bent leg may be.
+    /// ([`Geometry::box_term`] on the straight p-q) and takes the leg away only deep in its
+    /// shadow ([`BOX_SHADOW_MAX`]).
     /// Edges in `skip` (those whose reflection boundary an end point's reflection already
     /// accounts for; `usize::MAX` for none) are left out.
     pub fn leg(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) -> bool {
@@ -820,8 +820,7 @@ fn vertical_edge_detour(p: P3, q: P3, e: P2, top: f64) -> (f64, P3) {
 /// footprint. At a vertical edge or the rim the detour falls to 0 as the cut vanishes.
 fn box_detour(b: &BoxObstacle, p: P3, q: P3, (t0, t1): (f64, f64)) -> f64 {
     let straight = dist3(p, q);
-    let t = if q[2] < p[2] { t1 } else { t0 };
-    let top = [p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1]), b.height];
+    let top = rim_point(b, p, q, (t0, t1));
     let mut best = dist3(p, top) + dist3(top, q) - straight;
     let inside = |v: P2| geom::point_in_rect(v, b.min, b.max);
     if !inside(xy(p)) && !inside(xy(q)) {
@@ -1424,6 +1423,29 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_way_around_a_box_is_the_shorter_of_over_and_around() {
+        let b = BoxObstacle {
+            min: [0.0, 0.0],
+            max: [1.0, 1.0],
+            height: 2.0,
+            material: 0,
+        };
+        // Through the middle at 1 m: over the top (0.65 m) or around a side past two corners,
+        // sqrt(1.25) + 1 + sqrt(1.25) - 3 = sqrt(5) - 2.
+        let (p, q) = ([-1.0, 0.5, 1.0], [2.0, 0.5, 1.0]);
+        let cut = box_cut(&b, p, q).expect("cuts");
+        assert!((box_detour(&b, p, q, cut) - (5f64.sqrt() - 2.0)).abs() < 1e-12);
+        // Clipping a corner: the way round that corner alone, a few millimetres.
+        let (p, q) = ([0.0, 1.9, 1.0], [1.9, 0.0, 1.0]);
+        let cut = box_cut(&b, p, q).expect("cuts");
+        let want = 2.0 * (1.0f64 + 0.81).sqrt() - 1.9 * 2f64.sqrt();
+        assert!((box_detour(&b, p, q, cut) - want).abs() < 1e-12);
+        // Just past the corner it does not cut; over the top it does not either.
+        assert!(box_cut(&b, [0.0, 2.1, 1.0], [2.1, 0.0, 1.0]).is_none());
+        assert!(box_cut(&b, [-1.0, 0.5, 2.1], [2.0, 0.5, 2.1]).is_none());
     }
 
     #[test]
