@@ -438,7 +438,7 @@ impl ImageTree {
                 }
             };
             let fresh = dist3(cur, hit) > 1e-9;
-            if fresh && !g.leg(cur, hit, [prev_edge, hit_edge], &mut gain) {
+            if fresh && !g.leg_walls(cur, hit, [prev_edge, hit_edge], &mut gain) {
                 return None;
             }
             let (a, s) = (&g.absorption[mat], &g.scattering[mat]);
@@ -452,7 +452,7 @@ impl ImageTree {
                 pts.push((hit, step));
             }
         }
-        if !g.leg(cur, self.source, [prev_edge, usize::MAX], &mut gain) {
+        if !g.leg_walls(cur, self.source, [prev_edge, usize::MAX], &mut gain) {
             return None;
         }
         pts.push((self.source, usize::MAX));
@@ -462,6 +462,13 @@ impl ImageTree {
         {
             let (v, step) = pts[i + 1];
             return self.junction_energy(g, chain, receiver, nudge, v, step);
+        }
+        // Furniture last, once the walls let every leg through (`Geometry::leg_walls`).
+        if !pts
+            .windows(2)
+            .all(|w| g.box_term(w[0].0, w[1].0, true, &mut gain))
+        {
+            return None;
         }
         if gain.iter().all(|&v| v <= 0.0) {
             return None;

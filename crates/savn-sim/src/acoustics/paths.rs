@@ -660,15 +660,20 @@ impl Geometry {
         leg: bool,
         gain: &mut [f64; NUM_BANDS],
     ) -> bool {
-        // The nearest edge passed on its lit side within LIT_MAX (farther ones attenuate
-        // nothing). A convex corner counts only when the segment passes it on its open side,
-        // its diffraction point in sight of both ends (a segment inside the corner's room, on
-        // the walls' closed side, passes no edge there).
+        self.lit_edge(p, q, skip, gain);
+        self.box_term(p, q, leg, gain)
+    }
+
+    /// The lit-side term of the nearest wall edge the segment p-q passes within [`LIT_MAX`]
+    /// (farther ones attenuate nothing), multiplied into `gain`. A convex corner counts only
+    /// when the segment passes it on its open side, its diffraction point in sight of both
+    /// ends (a segment inside the corner's room, on the walls' closed side, passes no edge
+    /// there).
+    fn lit_edge(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) {
         let corner = |k: usize| self.corner_open[k].is_some();
         if let Some(delta) = self.nearest_edge(p, q, skip, LIT_MAX, corner, |_| false) {
             apply_edge(delta, false, gain);
         }
-        self.box_term(p, q, leg, gain)
     }
 
     /// The furniture's edge terms for the segment p-q, multiplied into `gain`: per box, when it
@@ -681,7 +686,7 @@ impl Geometry {
     /// the top's horizontal edges are not traced along.) For a reflection leg (`leg`) the
     /// shadow term fades out from [`BOX_SHADOW_FADE`] and the leg is lost (false) at
     /// [`BOX_SHADOW_MAX`]; the direct sound keeps the unfaded term.
-    fn box_term(&self, p: P3, q: P3, leg: bool, gain: &mut [f64; NUM_BANDS]) -> bool {
+    pub fn box_term(&self, p: P3, q: P3, leg: bool, gain: &mut [f64; NUM_BANDS]) -> bool {
         // Only edges within the detour ellipsoid's semi-minor axis of the segment can be
         // passed within LIT_MAX (see `EdgeReach`); a box that cuts it is within that too.
         let len = dist3(p, q);
@@ -734,8 +739,18 @@ impl Geometry {
     /// Edges in `skip` (those whose reflection boundary an end point's reflection already
     /// accounts for; `usize::MAX` for none) are left out.
     pub fn leg(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) -> bool {
+        // Furniture attenuates the bent leg as it does the free one: at the shadow boundary
+        // the two are the same leg.
+        self.leg_walls(p, q, skip, gain) && self.box_term(p, q, true, gain)
+    }
+
+    /// [`Geometry::leg`] without the furniture's terms (`Geometry::box_term`, which a caller
+    /// validating a whole path applies once every leg has passed the walls: most paths are
+    /// lost to a wall, and the furniture's terms cost more than the walls' tests).
+    pub fn leg_walls(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) -> bool {
         if !self.panel_blocks(p, q) {
-            return self.lit_attenuation(p, q, skip, true, gain);
+            self.lit_edge(p, q, skip, gain);
+            return true;
         }
         // The nearest edge the leg can bend around (both parts free): with two edges at
         // about the same detour (the two jambs of a door), a millimetre must not switch the
@@ -756,9 +771,7 @@ impl Geometry {
             return false;
         };
         apply_edge(delta, true, gain);
-        // Furniture attenuates the bent leg as it does the free one: at the shadow boundary
-        // the two are the same leg.
-        self.box_term(p, q, true, gain)
+        true
     }
 }
 
