@@ -678,9 +678,9 @@ impl Geometry {
 
     /// The furniture's edge terms for the segment p-q, multiplied into `gain`: per box, when it
     /// cuts the segment, the shadow-side term of the shortest way over its top or around its
-    /// side ([`box_detour`]); otherwise the lit-side term of the nearer of its vertical edges
+    /// side (`box_detour`); otherwise the lit-side term of the nearer of its vertical edges
     /// and the rim of its top where the segment crosses the footprint in plan, nothing beyond
-    /// [`LIT_MAX`]. The two meet at the box's shadow boundary, past a vertical edge as over the
+    /// `LIT_MAX`. The two meet at the box's shadow boundary, past a vertical edge as over the
     /// top, so a segment that starts to graze a box loses no step. (A segment above the top
     /// leaving the footprint through a side, away from a corner, still drops the rim's term:
     /// the top's horizontal edges are not traced along.) For a reflection leg (`leg`) the
