@@ -551,7 +551,7 @@ impl Geometry {
     /// corner, two collinear walls meeting), a millimetre decides which panels it crosses, and
     /// a panel that ends there counts in proportion to how far it reaches past the segment:
     /// half when the segment runs through the junction, rising (falling) linearly to all (none)
-    /// of its loss [`JUNCTION_BLEND`] past (short of) it. A wall through a junction so counts
+    /// of its loss `JUNCTION_BLEND` past (short of) it. A wall through a junction so counts
     /// once on either side, a T's stem from none to all, and the level is continuous there.
     /// Free ends (jambs, free wall ends) stay sharp when the segment crosses nothing else:
     /// their edges carry the shadow boundary (the diffracted path around them). When it
@@ -1207,7 +1207,7 @@ pub fn edge_gain(delta: f64, shadow: bool, f: f64) -> f64 {
 }
 
 /// Maekawa's barrier attenuation (dB) for path-length difference `delta` at frequency `f`,
-/// using the Kurze-Anderson closed form of his chart; capped at [`MAX_DIFFRACTION_DB`].
+/// using the Kurze-Anderson closed form of his chart; capped at `MAX_DIFFRACTION_DB` (25 dB).
 pub fn maekawa_db(delta: f64, f: f64) -> f64 {
     let n = 2.0 * delta.max(0.0) * f / SPEED_OF_SOUND;
     let x = (2.0 * std::f64::consts::PI * n).sqrt();
