@@ -689,9 +689,8 @@ impl Geometry {
     pub fn box_term(&self, p: P3, q: P3, leg: bool, gain: &mut [f64; NUM_BANDS]) -> bool {
         // Only edges within the detour ellipsoid's semi-minor axis of the segment can be
         // passed within LIT_MAX (see `EdgeReach`); a box that cuts it is within that too.
-        let len = dist3(p, q);
         let near = EdgeReach::new(p, q, LIT_MAX);
-        let low = p[2].min(q[2]);
+        let (len, low) = (near.len, p[2].min(q[2]));
         for b in &self.boxes {
             if low > b.height + near.radius
                 || !near.overlaps(b.min, b.max)
@@ -699,7 +698,13 @@ impl Geometry {
             {
                 continue;
             }
-            if let Some(cut) = box_cut(b, p, q) {
+            let crossing = footprint_crossing(b, p, q);
+            let cut = if low < b.height {
+                box_cut_in(b, p, q, crossing)
+            } else {
+                None
+            };
+            if let Some(cut) = cut {
                 let delta = box_detour(b, p, q, cut);
                 if !leg {
                     apply_shadow(delta, gain);
@@ -711,7 +716,7 @@ impl Geometry {
             } else {
                 // Over the top: the rim where the segment crosses the footprint lowest; past
                 // the side: the vertical edges within reach.
-                let mut delta = match geom::ray_rect(xy(p), geom::sub(xy(q), xy(p)), b.min, b.max) {
+                let mut delta = match crossing {
                     Some((t0, t1)) if t0.max(0.0) < t1.min(1.0) => {
                         let rim = rim_point(b, p, q, (t0.max(0.0), t1.min(1.0)));
                         dist3(p, rim) + dist3(rim, q) - len
@@ -778,9 +783,30 @@ impl Geometry {
 /// Where furniture box `b` cuts the open segment p-q: the segment's parameters of entry and
 /// exit of the footprint (within [0, 1]), None when it misses the box or passes over it.
 fn box_cut(b: &BoxObstacle, p: P3, q: P3) -> Option<(f64, f64)> {
-    // The segment runs above the box, or its plan bounds miss the footprint.
-    if p[2].min(q[2]) >= b.height
-        || p[0].max(q[0]) < b.min[0]
+    // The segment runs above the box.
+    if p[2].min(q[2]) >= b.height {
+        return None;
+    }
+    box_cut_in(b, p, q, footprint_crossing(b, p, q))
+}
+
+/// [`box_cut`] from the segment's [`footprint_crossing`] of box `b`.
+fn box_cut_in(b: &BoxObstacle, p: P3, q: P3, crossing: Option<(f64, f64)>) -> Option<(f64, f64)> {
+    let (a, c) = crossing?;
+    let (t0, t1) = (a.max(T_EPS), c.min(1.0 - T_EPS));
+    if t0 >= t1 {
+        return None;
+    }
+    let z0 = p[2] + t0 * (q[2] - p[2]);
+    let z1 = p[2] + t1 * (q[2] - p[2]);
+    (z0.min(z1) < b.height).then_some((t0, t1))
+}
+
+/// Where the segment p-q's plan crosses box `b`'s footprint: the ray parameters of entry and
+/// exit (unclamped; (0, 1) for a vertical segment standing in it), None when it misses it.
+fn footprint_crossing(b: &BoxObstacle, p: P3, q: P3) -> Option<(f64, f64)> {
+    // Its plan bounds miss the footprint.
+    if p[0].max(q[0]) < b.min[0]
         || p[0].min(q[0]) > b.max[0]
         || p[1].max(q[1]) < b.min[1]
         || p[1].min(q[1]) > b.max[1]
@@ -788,21 +814,10 @@ fn box_cut(b: &BoxObstacle, p: P3, q: P3) -> Option<(f64, f64)> {
         return None;
     }
     let d = geom::sub(xy(q), xy(p));
-    let (t0, t1) = if geom::norm(d) < 1e-12 {
-        if !geom::point_in_rect(xy(p), b.min, b.max) {
-            return None;
-        }
-        (0.0, 1.0)
-    } else {
-        let (a, c) = geom::ray_rect(xy(p), d, b.min, b.max)?;
-        (a.max(T_EPS), c.min(1.0 - T_EPS))
-    };
-    if t0 >= t1 {
-        return None;
+    if geom::norm(d) < 1e-12 {
+        return geom::point_in_rect(xy(p), b.min, b.max).then_some((0.0, 1.0));
     }
-    let z0 = p[2] + t0 * (q[2] - p[2]);
-    let z1 = p[2] + t1 * (q[2] - p[2]);
-    (z0.min(z1) < b.height).then_some((t0, t1))
+    geom::ray_rect(xy(p), d, b.min, b.max)
 }
 
 /// The point of box `b`'s top rim above where the segment p-q is lowest in the footprint, which
@@ -965,6 +980,8 @@ impl PanelGrid {
 /// b = sqrt(max (2 |p q| + max)) / 2 around the segment, none farther than b from it, and a
 /// point's plan distance from the segment's plan is at most its 3-D distance.
 struct EdgeReach {
+    /// |p q|.
+    len: f64,
     /// b, with 1e-9 of slack for rounding at the boundary.
     radius: f64,
     a: P2,
@@ -981,6 +998,7 @@ impl EdgeReach {
         let (a, d) = (xy(p), geom::sub(xy(q), xy(p)));
         let radius = (max * (2.0 * len + max) / 4.0 * (1.0 + 1e-9) + 1e-12).sqrt();
         EdgeReach {
+            len,
             radius,
             a,
             d,
