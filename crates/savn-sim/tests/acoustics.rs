@@ -746,17 +746,18 @@ fn occluded_pairs_do_not_change_when_shifted_by_a_millimetre() {
     // a T, a reflection at a wall end, a direct path through a junction) read the mean of their
     // sides; floor and ceiling points next to a wall between their legs, and wall points next
     // to either end or a T's foot, have a 5 cm footprint; convex corners diffract; a leg bends
-    // around the nearest edge it can (walls decide); it passes furniture by the edges of the
-    // box, over its top or around its side; the source's first walls are those it
-    // reaches by a leg, bent or not; a free end on the way through other walls blends.
-    // Measured on these 8 scenes: 0.025 % of pairs >= 1 dB (2 of 7 993, the largest 2.5 dB)
-    // and none >= 3 dB (0.14 % / 0 with furniture cutting legs and no footprint at ends with an
-    // edge, 0.55 % / 0.21 % before the wall footprint and the bent pruning, 0.98 % / 0.40 %
-    // before the floor footprint and corners, 2.1 % / 1.0 % before the junction rules; issue 9
-    // found 18.6 % > 3 dB on the old engine): not yet the < 1 dB for every pair the issue asks
-    // (what is left: docs/acoustics.md).
+    // around the nearest edge it can (walls decide), vertical or a lintel's bottom edge, and
+    // passes every other edge on its lit side; it passes furniture by the edges of the box,
+    // over its top or around its side; the source's first walls are those it reaches by a
+    // leg, bent or not; a free end on the way through other walls blends; a floor point on a
+    // threshold reflects the mean of the two floors. Measured on these 8 scenes: none of
+    // 7 993 pairs >= 1 dB (2 >= 1 dB, the largest 2.5 dB, before the lintel edges and the
+    // threshold footprint; 0.14 % / 0 >= 1 / 3 dB with furniture cutting legs and no
+    // footprint at ends with an edge, 0.55 % / 0.21 % before the wall footprint and the bent
+    // pruning, 0.98 % / 0.40 % before the floor footprint and corners, 2.1 % / 1.0 % before
+    // the junction rules; issue 9 found 18.6 % > 3 dB on the old engine).
     assert!(
-        f1 < 0.0005 && early_3db == 0,
+        early_1db == 0,
         "early energy of {pairs} occluded pairs: {f1:.4} differ by >= 1 dB, {f3:.4} by >= 3 dB"
     );
 }
@@ -849,6 +850,87 @@ fn a_leg_over_a_box_is_continuous_across_the_shadow_boundary_of_a_jamb() {
             "y = {y}: {with:.2} vs {without:.2} dB"
         );
     }
+}
+
+#[test]
+fn a_leg_through_a_door_is_continuous_across_the_shadow_boundary_of_its_lintel() {
+    // A ceiling reflection at (2, 2, 2.8) in room a sends a leg through the door (lintel's
+    // bottom edge at z = 2.1 over x = 4, y 1.5-2.5) to (4.5, 2, z): the line grazes the edge
+    // at z = 1.925. Below, the leg passes under the lintel (lit side); above, the lintel cuts
+    // it and it bends under the edge, 1.5 m from either jamb, so no vertical edge could take
+    // it: the lintel's edge must carry it, continuously, into a shadow.
+    let g = Geometry::new(&door_scene(true));
+    let p = [2.0, 2.0, 2.8];
+    let leg_db = |z: f64, b: usize| {
+        let mut gain = [1.0; NUM_BANDS];
+        if g.leg(p, [4.5, 2.0, z], [usize::MAX; 2], &mut gain) {
+            20.0 * gain[b].log10()
+        } else {
+            f64::NEG_INFINITY
+        }
+    };
+    let zs: Vec<f64> = (0..=250).map(|i| 1.8 + 0.001 * f64::from(i)).collect();
+    for b in [0, 3, 6] {
+        let (worst, at, _) = worst_step(&zs, |z| leg_db(z, b));
+        assert!(
+            worst < 0.5,
+            "band {b}: the leg's gain jumps {worst:.2} dB between z = {at:.3} and {:.3} m",
+            at + 0.001
+        );
+    }
+    // Deep under the lintel's shadow (detour 0.24 m) the leg is well down at 1 kHz; far on
+    // the lit side it is not attenuated.
+    let (lit, shadow) = (leg_db(1.6, 3), leg_db(2.5, 3));
+    assert!(lit > -0.5, "lit side {lit:.2} dB");
+    assert!(shadow < lit - 10.0, "{shadow:.2} vs {lit:.2} dB");
+}
+
+#[test]
+fn a_floor_reflection_on_a_threshold_meets_both_floors_at_their_mean() {
+    // The door scene with tiles in room b: the floor's reflectance across the threshold
+    // x = 4 blends over the 5 cm footprint from room a's wood to room b's tiles.
+    let mut s = door_scene(true);
+    s.rooms[1].floor_material = "tile".into();
+    let scene = Scene::new(
+        "threshold",
+        "custom",
+        s.ceiling_height,
+        "ceiling_plaster",
+        s.walls,
+        s.openings,
+        s.boxes,
+        s.rooms,
+        vec![],
+    )
+    .unwrap();
+    let g = Geometry::new(&scene);
+    let (wood, tile) = (
+        g.floor_reflectance([3.0, 2.0]).unwrap(),
+        g.floor_reflectance([5.0, 2.0]).unwrap(),
+    );
+    assert!(wood.iter().zip(&tile).any(|(a, b)| (a - b).abs() > 0.05));
+    for x in [3.9, 3.94] {
+        assert_eq!(g.floor_reflectance([x, 2.0]).unwrap(), wood, "x = {x}");
+    }
+    for x in [4.06, 4.1] {
+        assert_eq!(g.floor_reflectance([x, 2.0]).unwrap(), tile, "x = {x}");
+    }
+    for b in 0..NUM_BANDS {
+        let mean = 0.5 * (wood[b] + tile[b]);
+        for x in [4.0 - 1e-7, 4.0, 4.0 + 1e-7] {
+            let r = g.floor_reflectance([x, 2.0]).unwrap()[b];
+            assert!(
+                (r - mean).abs() < 1e-5,
+                "band {b} x = {x}: {r} vs mean {mean}"
+            );
+        }
+        // Linear across the footprint: a quarter of the way in, 3/4 of the near floor.
+        let r = g.floor_reflectance([3.975, 2.0]).unwrap()[b];
+        let want = 0.75 * wood[b] + 0.25 * tile[b];
+        assert!((r - want).abs() < 1e-9, "band {b}: {r} vs {want}");
+    }
+    // A floor next to an outer wall (nothing beyond) keeps its own reflectance.
+    assert_eq!(g.floor_reflectance([0.01, 2.0]).unwrap(), wood);
 }
 
 #[test]

@@ -373,7 +373,7 @@ impl ImageTree {
                 None => h,
             };
             let mut hit_edge = usize::MAX;
-            let (hit, mat) = match im.refl {
+            let (hit, refl) = match im.refl {
                 Reflector::Wall(j) => {
                     let w = &g.panels[j as usize];
                     let sv = geom::sub(w.b, w.a);
@@ -420,7 +420,7 @@ impl ImageTree {
                             }
                         }
                     }
-                    (shift(h), w.material)
+                    (shift(h), g.reflectance(w.material))
                 }
                 Reflector::Floor | Reflector::Ceiling => {
                     let (t, _) = crossing(g, im, cur)?;
@@ -428,22 +428,21 @@ impl ImageTree {
                         return None;
                     }
                     let h = shift(lerp3(cur, im.pos, t));
-                    let mat = if im.refl == Reflector::Floor {
-                        g.floor_material_near(xy(h))?
+                    let refl = if im.refl == Reflector::Floor {
+                        g.floor_reflectance(xy(h))?
                     } else {
                         g.floor_material_near(xy(h))?;
-                        g.ceiling_material
+                        g.reflectance(g.ceiling_material)
                     };
-                    (h, mat)
+                    (h, refl)
                 }
             };
             let fresh = dist3(cur, hit) > 1e-9;
             if fresh && !g.leg_walls(cur, hit, [prev_edge, hit_edge], &mut gain) {
                 return None;
             }
-            let (a, s) = (&g.absorption[mat], &g.scattering[mat]);
             for b in 0..NUM_BANDS {
-                gain[b] *= ((1.0 - a[b]) * (1.0 - s[b])).max(0.0).sqrt();
+                gain[b] *= refl[b].sqrt();
             }
             cur = hit;
             prev_rank = rank;

@@ -337,15 +337,67 @@ impl Geometry {
     /// [`Geometry::floor_material`], counting a point up to 1 nm outside a room (a reflection
     /// point on a room's edge, up to rounding) as in it.
     pub fn floor_material_near(&self, p: P2) -> Option<usize> {
+        self.room_near(p).map(|r| r.2)
+    }
+
+    /// The room of [`Geometry::floor_material_near`]: the first containing `p`, else the first
+    /// within 1 nm of it.
+    fn room_near(&self, p: P2) -> Option<&(P2, P2, usize)> {
         let e = 1e-9;
-        self.floor_material(p).or_else(|| {
-            self.rooms
-                .iter()
-                .find(|(lo, hi, _)| {
+        let rooms = &self.rooms;
+        rooms
+            .iter()
+            .find(|(lo, hi, _)| geom::point_in_rect(p, *lo, *hi))
+            .or_else(|| {
+                rooms.iter().find(|(lo, hi, _)| {
                     geom::point_in_rect(p, [lo[0] - e, lo[1] - e], [hi[0] + e, hi[1] + e])
                 })
-                .map(|r| r.2)
-        })
+            })
+    }
+
+    /// Specular energy reflectance per band of material `mat`: `(1 - absorption)(1 -
+    /// scattering)`.
+    pub fn reflectance(&self, mat: usize) -> [f64; NUM_BANDS] {
+        let (a, s) = (&self.absorption[mat], &self.scattering[mat]);
+        std::array::from_fn(|b| ((1.0 - a[b]) * (1.0 - s[b])).max(0.0))
+    }
+
+    /// [`Geometry::reflectance`] of the floor at plan point `p` (None outside the rooms,
+    /// as [`Geometry::floor_material_near`]), with a footprint across a room's edge: where
+    /// the room beyond the nearest edge within [`SPOT_HALF_WIDTH`] has another floor (a door's
+    /// threshold from carpet to tiles), a uniform spot of that half-width puts the share
+    /// (w - s) / 2w of the reflection on it, s the point's distance from the edge (as
+    /// `ImageTree::spot_energy` does across a wall's line). The two floors' reflectances so
+    /// meet at their mean on the edge, and a millimetre no longer decides between them.
+    pub fn floor_reflectance(&self, p: P2) -> Option<[f64; NUM_BANDS]> {
+        let (lo, hi, here) = *self.room_near(p)?;
+        let mut out = self.reflectance(here);
+        let sides = [
+            (p[0] - lo[0], [-1.0, 0.0]),
+            (hi[0] - p[0], [1.0, 0.0]),
+            (p[1] - lo[1], [0.0, -1.0]),
+            (hi[1] - p[1], [0.0, 1.0]),
+        ];
+        let (s, dir) = sides
+            .into_iter()
+            .min_by(|x, y| x.0.total_cmp(&y.0))
+            .map(|(s, d)| (s.max(0.0), d))?;
+        if s >= SPOT_HALF_WIDTH {
+            return Some(out);
+        }
+        // The mirror image across the edge (just past it for a point on it).
+        let there = geom::add(p, geom::scale(dir, (2.0 * s).max(1e-6)));
+        match self.floor_material(there) {
+            Some(m) if m != here => {
+                let share = 0.5 + s / (2.0 * SPOT_HALF_WIDTH);
+                let r = self.reflectance(m);
+                for (o, r) in out.iter_mut().zip(r) {
+                    *o = share * *o + (1.0 - share) * r;
+                }
+                Some(out)
+            }
+            _ => Some(out),
+        }
     }
 
     /// Whether `p` lies inside the scene volume (a room, between floor and ceiling).
@@ -615,43 +667,84 @@ impl Geometry {
         vertical_edge_detour(p, q, self.apexes[k], self.apex_top[k])
     }
 
-    /// The smallest detour below `max` of an edge for the segment p-q, leaving out the edges in
-    /// `skip`; an edge for which `in_sight(k)` holds counts only when its diffraction point is in
-    /// sight of both ends of the segment and `behind` does not rule its diffraction point out.
+    /// The lintels' bottom edges the segment p-q may pass within the detour `reach` was
+    /// built for: `(edge index, detour, diffraction point)`. Lintel
+    /// `i` (panel `num_walls + i`) has edge index `apexes.len() + i`, past the vertical
+    /// edges'; its diffraction point is the edge's point inset [`EDGE_INSET`] down into the
+    /// opening and along the edge away from the jambs (for the visibility of bent legs).
+    fn lintel_edges<'a>(
+        &'a self,
+        p: P3,
+        q: P3,
+        reach: &'a EdgeReach,
+    ) -> impl Iterator<Item = (usize, f64, P3)> + 'a {
+        let (low, high) = (p[2].min(q[2]) - reach.radius, p[2].max(q[2]) + reach.radius);
+        let base = self.apexes.len();
+        (self.num_walls..self.panels.len()).filter_map(move |j| {
+            let (w, r) = (&self.panels[j], &self.bounds[j]);
+            let (min, max) = ([r[0], r[1]], [r[2], r[3]]);
+            if w.z0 < low || w.z0 > high || !reach.overlaps(min, max) || reach.line_clear(min, max)
+            {
+                return None;
+            }
+            let len = geom::dist(w.a, w.b);
+            let u2 = geom::scale(geom::sub(w.b, w.a), 1.0 / len.max(1e-12));
+            let (a, u) = ([w.a[0], w.a[1], w.z0], [u2[0], u2[1], 0.0]);
+            let (delta, v) = line_edge_detour(p, q, a, u, len);
+            let inset = EDGE_INSET.min(len / 4.0);
+            let s = geom::dot(geom::sub(xy(v), w.a), u2).clamp(inset, len - inset);
+            let at = [w.a[0] + s * u2[0], w.a[1] + s * u2[1], w.z0 - EDGE_INSET];
+            Some((base + j - self.num_walls, delta, at))
+        })
+    }
+
+    /// The smallest detour below `max` of an edge for the segment p-q, vertical or a lintel's
+    /// bottom edge, leaving out the edges in `skip`, whose diffraction point is in sight of
+    /// both ends of the segment and not ruled out by `behind`.
     fn nearest_edge(
         &self,
         p: P3,
         q: P3,
         skip: [usize; 2],
         max: f64,
-        in_sight: impl Fn(usize) -> bool,
         behind: impl Fn(P3) -> bool,
-    ) -> Option<f64> {
-        let mut best: Option<f64> = None;
+    ) -> Option<(f64, usize)> {
+        let mut best: Option<(f64, usize)> = None;
         let reach = EdgeReach::new(p, q, max);
         for k in 0..self.apexes.len() {
             if skip.contains(&k) || !reach.near(self.apexes[k]) {
                 continue;
             }
             let (delta, v) = self.edge_detour(p, q, k);
-            if delta >= max || best.is_some_and(|b| delta >= b) {
+            if delta >= max || best.is_some_and(|b| delta >= b.0) {
                 continue;
             }
             let at = [self.edges[k][0], self.edges[k][1], v[2]];
             // Walls only: furniture under a bent part attenuates by its edges, it does not
             // take the edge away (a box grazing the part to the edge switched the leg).
-            if in_sight(k) && (self.panel_blocks(p, at) || self.panel_blocks(at, q) || behind(at)) {
+            if self.panel_blocks(p, at) || self.panel_blocks(at, q) || behind(at) {
                 continue;
             }
-            best = Some(delta);
+            best = Some((delta, k));
+        }
+        for (k, delta, at) in self.lintel_edges(p, q, &reach) {
+            if skip.contains(&k) || delta >= max || best.is_some_and(|b| delta >= b.0) {
+                continue;
+            }
+            if self.panel_blocks(p, at) || self.panel_blocks(at, q) || behind(at) {
+                continue;
+            }
+            best = Some((delta, k));
         }
         best
     }
 
     /// Edge and furniture attenuation of a segment p-q that no wall cuts, multiplied into
-    /// `gain` (amplitude per band): the nearest wall edge's lit-side term and the furniture's
-    /// terms ([`Geometry::box_term`]; `leg`: a reflection leg, whose way around furniture fades
-    /// out). False when furniture takes a leg away.
+    /// `gain` (amplitude per band): the lit-side terms of the vertical wall edges it passes
+    /// (`Geometry::lit_edge`) and the furniture's terms ([`Geometry::box_term`]; `leg`: a
+    /// reflection leg, whose way around furniture fades out). False when furniture takes a
+    /// leg away. For the direct and the diffracted sound, which are not bent under lintels
+    /// and so pass them on neither side (reflection legs do: [`Geometry::leg_walls`]).
     pub fn lit_attenuation(
         &self,
         p: P3,
@@ -660,19 +753,47 @@ impl Geometry {
         leg: bool,
         gain: &mut [f64; NUM_BANDS],
     ) -> bool {
-        self.lit_edge(p, q, skip, gain);
+        self.lit_edge(p, q, [skip[0], skip[1], usize::MAX], gain);
         self.box_term(p, q, leg, gain)
     }
 
-    /// The lit-side term of the nearest wall edge the segment p-q passes within [`LIT_MAX`]
-    /// (farther ones attenuate nothing), multiplied into `gain`. A convex corner counts only
-    /// when the segment passes it on its open side, its diffraction point in sight of both
-    /// ends (a segment inside the corner's room, on the walls' closed side, passes no edge
-    /// there).
-    fn lit_edge(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) {
-        let corner = |k: usize| self.corner_open[k].is_some();
-        if let Some(delta) = self.nearest_edge(p, q, skip, LIT_MAX, corner, |_| false) {
+    /// The lit-side terms of every wall edge the segment p-q passes within [`LIT_MAX`]
+    /// (farther ones attenuate nothing), multiplied into `gain`, leaving out the edges in
+    /// `skip`. A convex corner counts only when the segment passes it on its open side, its
+    /// diffraction point in sight of both ends (a segment inside the corner's room, on the
+    /// walls' closed side, passes no edge there). Every edge, not only the nearest: a line
+    /// through the jambs of two doors in a row meets, at one jamb's shadow boundary, the path
+    /// bent around that jamb, which passes the other jamb on its lit side.
+    fn lit_edge(&self, p: P3, q: P3, skip: [usize; 3], gain: &mut [f64; NUM_BANDS]) {
+        let reach = EdgeReach::new(p, q, LIT_MAX);
+        for k in 0..self.apexes.len() {
+            if skip.contains(&k) || !reach.near(self.apexes[k]) {
+                continue;
+            }
+            let (delta, v) = self.edge_detour(p, q, k);
+            if delta >= LIT_MAX {
+                continue;
+            }
+            let at = [self.edges[k][0], self.edges[k][1], v[2]];
+            if self.corner_open[k].is_some()
+                && (self.panel_blocks(p, at) || self.panel_blocks(at, q))
+            {
+                continue;
+            }
             apply_edge(delta, false, gain);
+        }
+    }
+
+    /// The lit-side terms of the lintels' bottom edges the segment p-q passes within
+    /// [`LIT_MAX`], multiplied into `gain`, leaving out edge `skip`: a reflection leg through
+    /// an opening just below its lintel meets there the leg bent under it
+    /// ([`Geometry::leg_walls`]).
+    fn lintel_lit(&self, p: P3, q: P3, skip: usize, gain: &mut [f64; NUM_BANDS]) {
+        let reach = EdgeReach::new(p, q, LIT_MAX);
+        for (k, delta, _) in self.lintel_edges(p, q, &reach) {
+            if k != skip {
+                apply_edge(delta, false, gain);
+            }
         }
     }
 
@@ -754,7 +875,8 @@ impl Geometry {
     /// lost to a wall, and the furniture's terms cost more than the walls' tests).
     pub fn leg_walls(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) -> bool {
         if !self.panel_blocks(p, q) {
-            self.lit_edge(p, q, skip, gain);
+            self.lit_edge(p, q, [skip[0], skip[1], usize::MAX], gain);
+            self.lintel_lit(p, q, usize::MAX, gain);
             return true;
         }
         // The nearest edge the leg can bend around (both parts free): with two edges at
@@ -764,18 +886,16 @@ impl Geometry {
         // face its other end is on: an edge past the panel's back (a corner where the
         // reflecting wall meets another) is out of reach, though the part of the leg to it
         // crosses the panel only at its own end point.
-        let best = self.nearest_edge(
-            p,
-            q,
-            skip,
-            LEG_SHADOW_MAX,
-            |_| true,
-            |at| self.vertex_blocked(at, p, q) || self.vertex_blocked(at, q, p),
-        );
-        let Some(delta) = best else {
+        let best = self.nearest_edge(p, q, skip, LEG_SHADOW_MAX, |at| {
+            self.vertex_blocked(at, p, q) || self.vertex_blocked(at, q, p)
+        });
+        let Some((delta, k)) = best else {
             return false;
         };
         apply_edge(delta, true, gain);
+        // The other edges it passes, as the straight leg does at the bent one's boundary.
+        self.lit_edge(p, q, [skip[0], skip[1], k], gain);
+        self.lintel_lit(p, q, k, gain);
         true
     }
 }
@@ -837,6 +957,27 @@ fn vertical_edge_detour(p: P3, q: P3, e: P2, top: f64) -> (f64, P3) {
         p[2]
     };
     let v = [e[0], e[1], z.clamp(0.0, top)];
+    (dist3(p, v) + dist3(v, q) - dist3(p, q), v)
+}
+
+/// [`vertical_edge_detour`] for the straight edge from `a` along the unit vector `u` for
+/// `len` metres (a lintel's bottom edge): the point of the edge where the path unfolded
+/// about the edge's line crosses it, clamped to the edge.
+fn line_edge_detour(p: P3, q: P3, a: P3, u: P3, len: f64) -> (f64, P3) {
+    let along = |x: P3| {
+        let w = [x[0] - a[0], x[1] - a[1], x[2] - a[2]];
+        let s = w[0] * u[0] + w[1] * u[1] + w[2] * u[2];
+        let r = [w[0] - s * u[0], w[1] - s * u[1], w[2] - s * u[2]];
+        (s, (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt())
+    };
+    let ((sp, rp), (sq, rq)) = (along(p), along(q));
+    let s = if rp + rq > 1e-12 {
+        sp + (sq - sp) * rp / (rp + rq)
+    } else {
+        sp
+    }
+    .clamp(0.0, len);
+    let v = [a[0] + s * u[0], a[1] + s * u[1], a[2] + s * u[2]];
     (dist3(p, v) + dist3(v, q) - dist3(p, q), v)
 }
 
