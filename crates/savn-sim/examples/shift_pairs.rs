@@ -4,7 +4,8 @@
 //! changes most (reflectors named from the source on; `direct0` the direct or transmitted
 //! sound, `direct1` the diffracted path): what issue 9's "< 1 dB for every pair" trips on.
 //!
-//! `cargo run --release -p savn-sim --example shift_pairs [SEED]`
+//! `cargo run --release -p savn-sim --example shift_pairs [SEED | FROM..TO]` (a range of
+//! scene seeds beyond the test's 0..8 checks that the listing holds on scenes the test never saw)
 use savn_sim::acoustics::engine::{SceneAcoustics, SourceTrace};
 use savn_sim::acoustics::ism::{Image, ImageTree, Reflector};
 use savn_sim::acoustics::paths::{direct_arrivals, Arrival, Geometry};
@@ -78,12 +79,20 @@ fn main() {
         rays: 0,
         ..AudioConfig::default()
     };
-    let only: Option<u64> = std::env::args()
-        .nth(1)
-        .map(|s| s.parse().expect("usage: shift_pairs [SEED]"));
+    // One seed of the test's eight, or a range of scene seeds ("8..24") past the test's.
+    let usage = "usage: shift_pairs [SEED | FROM..TO]";
+    let arg = std::env::args().nth(1);
+    let (seeds, only): (std::ops::Range<u64>, Option<u64>) = match arg.as_deref() {
+        Some(r) if r.contains("..") => {
+            let (a, b) = r.split_once("..").expect(usage);
+            (a.parse().expect(usage)..b.parse().expect(usage), None)
+        }
+        Some(s) => (0..8, Some(s.parse().expect(usage))),
+        None => (0..8, None),
+    };
     let mut next = savn_sim::util::xorshift_unit(0x9E37_79B9_7F4A_7C15);
     let (mut pairs, mut n1, mut n3) = (0, 0, 0);
-    for seed in 0..8u64 {
+    for seed in seeds {
         let kind = [LayoutKind::Apartment, LayoutKind::Hotel][(seed % 4 == 3) as usize];
         let scene = generate(kind, seed, "shift").unwrap();
         let graph = NavGraph::build(&scene, &NavConfig::default()).unwrap();

@@ -131,6 +131,9 @@ pub struct Geometry {
     /// Absorption, scattering and transmission loss per band, by material index.
     pub absorption: Vec<[f64; NUM_BANDS]>,
     pub scattering: Vec<[f64; NUM_BANDS]>,
+    /// Specular energy reflectance per band, by material index: `(1 - absorption)(1 -
+    /// scattering)`.
+    reflect: Vec<[f64; NUM_BANDS]>,
     pub transmission_db: Vec<f64>,
     /// Room rectangles and floor material indices.
     pub rooms: Vec<(P2, P2, usize)>,
@@ -315,6 +318,13 @@ impl Geometry {
             wall_splits,
             absorption: table.iter().map(|m| m.absorption).collect(),
             scattering: table.iter().map(|m| m.scattering).collect(),
+            reflect: table
+                .iter()
+                .map(|m| {
+                    let (a, s) = (m.absorption, m.scattering);
+                    std::array::from_fn(|b| ((1.0 - a[b]) * (1.0 - s[b])).max(0.0))
+                })
+                .collect(),
             transmission_db: table.iter().map(|m| m.transmission_db).collect(),
             rooms,
         }
@@ -358,8 +368,7 @@ impl Geometry {
     /// Specular energy reflectance per band of material `mat`: `(1 - absorption)(1 -
     /// scattering)`.
     pub fn reflectance(&self, mat: usize) -> [f64; NUM_BANDS] {
-        let (a, s) = (&self.absorption[mat], &self.scattering[mat]);
-        std::array::from_fn(|b| ((1.0 - a[b]) * (1.0 - s[b])).max(0.0))
+        self.reflect[mat]
     }
 
     /// [`Geometry::reflectance`] of the floor at plan point `p` (None outside the rooms,
@@ -678,12 +687,21 @@ impl Geometry {
         q: P3,
         reach: &'a EdgeReach,
     ) -> impl Iterator<Item = (usize, f64, P3)> + 'a {
-        let (low, high) = (p[2].min(q[2]) - reach.radius, p[2].max(q[2]) + reach.radius);
+        // A way from p to q through a point at height z0 above both is at least as long as
+        // the straight line from p to q mirrored in the plane z = z0: a lintel's edge that
+        // high is out of reach when that already exceeds the detour (and below both, the
+        // same with the floor's side).
+        let plan2 = reach.dd;
+        let limit = reach.len + reach.max;
         let base = self.apexes.len();
         (self.num_walls..self.panels.len()).filter_map(move |j| {
             let (w, r) = (&self.panels[j], &self.bounds[j]);
             let (min, max) = ([r[0], r[1]], [r[2], r[3]]);
-            if w.z0 < low || w.z0 > high || !reach.overlaps(min, max) || reach.line_clear(min, max)
+            let rise = (2.0 * w.z0 - p[2] - q[2]).abs();
+            let beyond = w.z0 > p[2].max(q[2]) || w.z0 < p[2].min(q[2]);
+            if (beyond && plan2 + rise * rise >= limit * limit)
+                || !reach.overlaps(min, max)
+                || reach.line_clear(min, max)
             {
                 return None;
             }
@@ -753,7 +771,7 @@ impl Geometry {
         leg: bool,
         gain: &mut [f64; NUM_BANDS],
     ) -> bool {
-        self.lit_edge(p, q, [skip[0], skip[1], usize::MAX], gain);
+        self.lit_edge(p, q, [skip[0], skip[1], usize::MAX], false, gain);
         self.box_term(p, q, leg, gain)
     }
 
@@ -763,8 +781,10 @@ impl Geometry {
     /// diffraction point in sight of both ends (a segment inside the corner's room, on the
     /// walls' closed side, passes no edge there). Every edge, not only the nearest: a line
     /// through the jambs of two doors in a row meets, at one jamb's shadow boundary, the path
-    /// bent around that jamb, which passes the other jamb on its lit side.
-    fn lit_edge(&self, p: P3, q: P3, skip: [usize; 3], gain: &mut [f64; NUM_BANDS]) {
+    /// bent around that jamb, which passes the other jamb on its lit side. With `lintels`
+    /// (reflection legs) the lintels' bottom edges too: a leg through an opening just below
+    /// its lintel meets there the leg bent under it ([`Geometry::leg_walls`]).
+    fn lit_edge(&self, p: P3, q: P3, skip: [usize; 3], lintels: bool, gain: &mut [f64; NUM_BANDS]) {
         let reach = EdgeReach::new(p, q, LIT_MAX);
         for k in 0..self.apexes.len() {
             if skip.contains(&k) || !reach.near(self.apexes[k]) {
@@ -782,17 +802,11 @@ impl Geometry {
             }
             apply_edge(delta, false, gain);
         }
-    }
-
-    /// The lit-side terms of the lintels' bottom edges the segment p-q passes within
-    /// [`LIT_MAX`], multiplied into `gain`, leaving out edge `skip`: a reflection leg through
-    /// an opening just below its lintel meets there the leg bent under it
-    /// ([`Geometry::leg_walls`]).
-    fn lintel_lit(&self, p: P3, q: P3, skip: usize, gain: &mut [f64; NUM_BANDS]) {
-        let reach = EdgeReach::new(p, q, LIT_MAX);
-        for (k, delta, _) in self.lintel_edges(p, q, &reach) {
-            if k != skip {
-                apply_edge(delta, false, gain);
+        if lintels {
+            for (k, delta, _) in self.lintel_edges(p, q, &reach) {
+                if !skip.contains(&k) {
+                    apply_edge(delta, false, gain);
+                }
             }
         }
     }
@@ -875,8 +889,7 @@ impl Geometry {
     /// lost to a wall, and the furniture's terms cost more than the walls' tests).
     pub fn leg_walls(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) -> bool {
         if !self.panel_blocks(p, q) {
-            self.lit_edge(p, q, [skip[0], skip[1], usize::MAX], gain);
-            self.lintel_lit(p, q, usize::MAX, gain);
+            self.lit_edge(p, q, [skip[0], skip[1], usize::MAX], true, gain);
             return true;
         }
         // The nearest edge the leg can bend around (both parts free): with two edges at
@@ -894,8 +907,7 @@ impl Geometry {
         };
         apply_edge(delta, true, gain);
         // The other edges it passes, as the straight leg does at the bent one's boundary.
-        self.lit_edge(p, q, [skip[0], skip[1], k], gain);
-        self.lintel_lit(p, q, k, gain);
+        self.lit_edge(p, q, [skip[0], skip[1], k], true, gain);
         true
     }
 }
@@ -1123,6 +1135,8 @@ impl PanelGrid {
 struct EdgeReach {
     /// |p q|.
     len: f64,
+    /// The detour it was built for.
+    max: f64,
     /// b, with 1e-9 of slack for rounding at the boundary.
     radius: f64,
     a: P2,
@@ -1140,6 +1154,7 @@ impl EdgeReach {
         let radius = (max * (2.0 * len + max) / 4.0 * (1.0 + 1e-9) + 1e-12).sqrt();
         EdgeReach {
             len,
+            max,
             radius,
             a,
             d,
@@ -1291,8 +1306,14 @@ pub fn apply_edge(delta: f64, shadow: bool, gain: &mut [f64; NUM_BANDS]) {
     if shadow {
         apply_faded(delta, LEG_SHADOW_FADE, LEG_SHADOW_MAX, gain);
     } else if delta < LIT_MAX {
+        // The lit term rises with frequency to 1 (`edge_gain`) and the bands ascend: the
+        // first band at 1 ends it.
         for (b, g) in gain.iter_mut().enumerate() {
-            *g *= edge_gain(delta, false, BANDS_HZ[b]);
+            let e = edge_gain(delta, false, BANDS_HZ[b]);
+            if e >= 1.0 {
+                break;
+            }
+            *g *= e;
         }
     }
 }
