@@ -934,6 +934,38 @@ fn a_floor_reflection_on_a_threshold_meets_both_floors_at_their_mean() {
 }
 
 #[test]
+fn transmission_through_a_short_wall_ending_on_the_line_is_continuous() {
+    // Hotel 19: the line from (2.75, 3.25) to (9.25, 3.75) crosses four walls and runs
+    // through the end (6, 3.5) of a 0.5 m wall, whose other end is 3.8 cm from the line. Both
+    // ends lie within the junction blend; moving the receiver 1 mm used to flip which side
+    // the far end's share was measured from (7.7 dB at 125 Hz).
+    let scene = generate(LayoutKind::Hotel, 19, "shift").unwrap();
+    let g = Geometry::new(&scene);
+    let src = [2.75, 3.25, 1.5];
+    let a = g.transmission_loss(src, [9.25, 3.75, 1.5]);
+    for rcv in [
+        [9.2507, 3.7509, 1.5],
+        [9.2493, 3.7491, 1.5],
+        [9.25, 3.751, 1.5],
+    ] {
+        let b = g.transmission_loss(src, rcv);
+        for band in 0..NUM_BANDS {
+            assert!(
+                a[band] > 60.0,
+                "band {band}: {} dB through four walls",
+                a[band]
+            );
+            assert!(
+                (a[band] - b[band]).abs() < 0.5,
+                "band {band}, receiver {rcv:?}: {:.2} vs {:.2} dB",
+                a[band],
+                b[band]
+            );
+        }
+    }
+}
+
+#[test]
 fn level_is_continuous_across_the_vertical_edge_of_a_tall_box() {
     // A wardrobe [3, 4] x [1, 3], 2 m tall, in an empty 8 x 6 m room; from the source at
     // (1, 3.5) its corner (4, 3) bounds its shadow, whose edge meets x = 6 at y = 2.67. A

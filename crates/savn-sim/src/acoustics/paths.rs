@@ -651,8 +651,12 @@ impl Geometry {
             let share = |end: P2, s_end: f64, s_other: f64, past: bool| {
                 let others = crossed.iter().any(|&j| j != i);
                 if s_end.abs() < JUNCTION_BLEND && (others || self.panel_through(end, z, i)) {
-                    // How far this end lies past the line, seen from the panel's other end.
-                    let reach = -s_end * s_other.signum();
+                    // How far this end lies past the line, seen from the panel's other end:
+                    // the panel's reach past the line on this end's side (the end farther
+                    // out on it), or how far short of the line it stays (the nearer end).
+                    // Ordered by the two ends, not by the other end's side alone, so that
+                    // a short panel with its other end on the line does not flip.
+                    let reach = if s_end >= s_other { s_end } else { -s_end };
                     (0.5 + reach / (2.0 * JUNCTION_BLEND)).clamp(0.0, 1.0)
                 } else {
                     f64::from(u8::from(past))
