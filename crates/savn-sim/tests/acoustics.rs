@@ -830,7 +830,7 @@ fn a_leg_over_a_box_is_continuous_across_the_shadow_boundary_of_a_jamb() {
     let p = [2.0, 1.0, 1.5];
     let leg_db = |g: &Geometry, y: f64, b: usize| {
         let mut gain = [1.0; NUM_BANDS];
-        assert!(g.leg(p, [6.0, y, 1.5], [usize::MAX; 2], &mut gain));
+        assert!(g.leg(p, [6.0, y, 1.5], [usize::MAX; 4], &mut gain));
         20.0 * gain[b].log10()
     };
     let ys: Vec<f64> = (0..=40).map(|i| 1.98 + 0.001 * f64::from(i)).collect();
@@ -863,7 +863,7 @@ fn a_leg_through_a_door_is_continuous_across_the_shadow_boundary_of_its_lintel()
     let p = [2.0, 2.0, 2.8];
     let leg_db = |z: f64, b: usize| {
         let mut gain = [1.0; NUM_BANDS];
-        if g.leg(p, [4.5, 2.0, z], [usize::MAX; 2], &mut gain) {
+        if g.leg(p, [4.5, 2.0, z], [usize::MAX; 4], &mut gain) {
             20.0 * gain[b].log10()
         } else {
             f64::NEG_INFINITY
@@ -966,6 +966,33 @@ fn transmission_through_a_short_wall_ending_on_the_line_is_continuous() {
 }
 
 #[test]
+fn a_reflection_off_a_short_wall_feels_both_of_its_ends() {
+    // Apartment 17: a 0.5 m wall at x = 9, y 3-3.5, between a junction (no edge) and a
+    // door's jamb. From the source (0.25, 5.75) the receiver (0.25, 0.75) hears its first
+    // reflection exactly at the wall's middle, 17 m of unfolded path from either end, well
+    // inside the jamb's reflection boundary in detour. Only the nearer end's edge used to
+    // count: 1 mm across the middle switched the jamb's term on (the pair's early energy
+    // -1.25 dB).
+    let scene = generate(LayoutKind::Apartment, 17, "shift").unwrap();
+    let cfg = AudioConfig {
+        rays: 0,
+        ..AudioConfig::default()
+    };
+    let rcvs = vec![
+        [0.25, 0.75, cfg.ear_height],
+        [0.2492, 0.7509, cfg.ear_height],
+        [0.2508, 0.7491, cfg.ear_height],
+    ];
+    let sa = SceneAcoustics::new(&scene, rcvs);
+    let tr = SourceTrace::new(&sa, &cfg, [0.25, 5.75, 1.5]).unwrap();
+    let e: Vec<f64> = (0..3).map(|i| pair_energies(&sa, &tr, i).0).collect();
+    for i in 1..3 {
+        let de = 10.0 * (e[i] / e[0]).log10();
+        assert!(de.abs() < 0.5, "receiver {i}: early energy {de:+.2} dB");
+    }
+}
+
+#[test]
 fn level_is_continuous_across_the_vertical_edge_of_a_tall_box() {
     // A wardrobe [3, 4] x [1, 3], 2 m tall, in an empty 8 x 6 m room; from the source at
     // (1, 3.5) its corner (4, 3) bounds its shadow, whose edge meets x = 6 at y = 2.67. A
@@ -1023,7 +1050,7 @@ fn level_is_continuous_across_the_vertical_edge_of_a_tall_box() {
         let (worst, at, _) = worst_step(&ys, |y| {
             let mut gain = [1.0; NUM_BANDS];
             assert!(
-                g.leg(src, [6.0, y, 1.5], [usize::MAX; 2], &mut gain),
+                g.leg(src, [6.0, y, 1.5], [usize::MAX; 4], &mut gain),
                 "y = {y}"
             );
             20.0 * gain[b].log10()

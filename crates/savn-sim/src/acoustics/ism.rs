@@ -112,7 +112,7 @@ impl ImageTree {
                 samples.iter().any(|&q| !g.blocked(source, q))
                     || samples
                         .iter()
-                        .any(|&q| g.leg(source, q, [usize::MAX; 2], &mut [1.0; NUM_BANDS]))
+                        .any(|&q| g.leg(source, q, [usize::MAX; 4], &mut [1.0; NUM_BANDS]))
             })
             .collect();
         let mut images: Vec<Image> = Vec::new();
@@ -354,8 +354,8 @@ impl ImageTree {
         let mut gain = [1.0f64; NUM_BANDS];
         let mut weight = 1.0;
         let mut prev_rank = usize::MAX;
-        // The edge whose reflection boundary the previous / current reflection accounts for.
-        let mut prev_edge = usize::MAX;
+        // The edges whose reflection boundaries the previous / current reflection accounts for.
+        let mut prev_edges = [usize::MAX; 2];
         for (step, &m) in chain.iter().enumerate() {
             let im = &self.images[m as usize];
             // Two reflections at one point (the path meets a floor-wall or wall-wall corner
@@ -372,7 +372,7 @@ impl ImageTree {
                 Some(d) => [h[0] + d[0], h[1] + d[1], h[2]],
                 None => h,
             };
-            let mut hit_edge = usize::MAX;
+            let mut hit_edges = [usize::MAX; 2];
             let (hit, refl) = match im.refl {
                 Reflector::Wall(j) => {
                     let w = &g.panels[j as usize];
@@ -392,31 +392,38 @@ impl ImageTree {
                         return None;
                     }
                     let du = 1e-9;
-                    let inside = (-du..=1.0 + du).contains(&u);
-                    let end = usize::from(u > 0.5);
                     // The face the path meets (a convex corner diffracts for its open face).
                     let face = face_of(w, xy(cur));
-                    match g.wall_apex[j as usize][end] {
-                        // Near a jamb, a free end or a convex corner (on its open face): the
-                        // reflection fades across its boundary (lit side inside the wall,
-                        // shadow side past its end).
-                        Some((e, side)) if h[2] <= g.apex_top[e] && (side == 0 || side == face) => {
-                            hit_edge = e;
-                            let (delta, _) = g.edge_detour(cur, im.pos, e);
-                            if !inside && delta >= LEG_SHADOW_MAX {
-                                return None;
+                    for end in 0..2 {
+                        let beyond = if end == 0 { u < -du } else { u > 1.0 + du };
+                        match g.wall_apex[j as usize][end] {
+                            // A jamb, a free end or a convex corner (on its open face) at
+                            // either end: the reflection fades across its boundary (lit side
+                            // inside the wall, shadow side past its end). Both ends, not only
+                            // the nearer: on a long path the far end's boundary is as close
+                            // (in detour) as the near one's, and a short wall between a
+                            // junction and a jamb switched the term off at its middle.
+                            Some((e, side))
+                                if h[2] <= g.apex_top[e] && (side == 0 || side == face) =>
+                            {
+                                hit_edges[end] = e;
+                                let (delta, _) = g.edge_detour(cur, im.pos, e);
+                                if beyond && delta >= LEG_SHADOW_MAX {
+                                    return None;
+                                }
+                                apply_edge(delta, beyond, &mut gain);
                             }
-                            apply_edge(delta, !inside, &mut gain);
-                        }
-                        _ => {
-                            if !inside {
-                                return None;
-                            }
-                            // Exactly at the end: half of it reflects (the other half on a
-                            // collinear neighbour, or nowhere past a corner); a moved point
-                            // stands for one side.
-                            if moved.is_none() && (u.abs() <= du || (u - 1.0).abs() <= du) {
-                                weight *= 0.5;
+                            _ => {
+                                if beyond {
+                                    return None;
+                                }
+                                // Exactly at the end: half of it reflects (the other half on
+                                // a collinear neighbour, or nowhere past a corner); a moved
+                                // point stands for one side.
+                                let at_end = if end == 0 { u.abs() } else { (u - 1.0).abs() };
+                                if moved.is_none() && at_end <= du {
+                                    weight *= 0.5;
+                                }
                             }
                         }
                     }
@@ -438,7 +445,8 @@ impl ImageTree {
                 }
             };
             let fresh = dist3(cur, hit) > 1e-9;
-            if fresh && !g.leg_walls(cur, hit, [prev_edge, hit_edge], &mut gain) {
+            let skip = [prev_edges[0], prev_edges[1], hit_edges[0], hit_edges[1]];
+            if fresh && !g.leg_walls(cur, hit, skip, &mut gain) {
                 return None;
             }
             for b in 0..NUM_BANDS {
@@ -446,12 +454,13 @@ impl ImageTree {
             }
             cur = hit;
             prev_rank = rank;
-            prev_edge = hit_edge;
+            prev_edges = hit_edges;
             if fresh {
                 pts.push((hit, step));
             }
         }
-        if !g.leg_walls(cur, self.source, [prev_edge, usize::MAX], &mut gain) {
+        let skip = [prev_edges[0], prev_edges[1], usize::MAX, usize::MAX];
+        if !g.leg_walls(cur, self.source, skip, &mut gain) {
             return None;
         }
         pts.push((self.source, usize::MAX));

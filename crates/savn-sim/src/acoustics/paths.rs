@@ -727,7 +727,7 @@ impl Geometry {
         &self,
         p: P3,
         q: P3,
-        skip: [usize; 2],
+        skip: [usize; 4],
         max: f64,
         behind: impl Fn(P3) -> bool,
     ) -> Option<(f64, usize)> {
@@ -775,7 +775,8 @@ impl Geometry {
         leg: bool,
         gain: &mut [f64; NUM_BANDS],
     ) -> bool {
-        self.lit_edge(p, q, [skip[0], skip[1], usize::MAX], false, gain);
+        let none = usize::MAX;
+        self.lit_edge(p, q, [skip[0], skip[1], none, none, none], false, gain);
         self.box_term(p, q, leg, gain)
     }
 
@@ -788,7 +789,7 @@ impl Geometry {
     /// bent around that jamb, which passes the other jamb on its lit side. With `lintels`
     /// (reflection legs) the lintels' bottom edges too: a leg through an opening just below
     /// its lintel meets there the leg bent under it ([`Geometry::leg_walls`]).
-    fn lit_edge(&self, p: P3, q: P3, skip: [usize; 3], lintels: bool, gain: &mut [f64; NUM_BANDS]) {
+    fn lit_edge(&self, p: P3, q: P3, skip: [usize; 5], lintels: bool, gain: &mut [f64; NUM_BANDS]) {
         let reach = EdgeReach::new(p, q, LIT_MAX);
         for k in 0..self.apexes.len() {
             if skip.contains(&k) || !reach.near(self.apexes[k]) {
@@ -882,7 +883,7 @@ impl Geometry {
     /// shadow ([`BOX_SHADOW_MAX`]).
     /// Edges in `skip` (those whose reflection boundary an end point's reflection already
     /// accounts for; `usize::MAX` for none) are left out.
-    pub fn leg(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) -> bool {
+    pub fn leg(&self, p: P3, q: P3, skip: [usize; 4], gain: &mut [f64; NUM_BANDS]) -> bool {
         // Furniture attenuates the bent leg as it does the free one: at the shadow boundary
         // the two are the same leg.
         self.leg_walls(p, q, skip, gain) && self.box_term(p, q, true, gain)
@@ -891,9 +892,10 @@ impl Geometry {
     /// [`Geometry::leg`] without the furniture's terms (`Geometry::box_term`, which a caller
     /// validating a whole path applies once every leg has passed the walls: most paths are
     /// lost to a wall, and the furniture's terms cost more than the walls' tests).
-    pub fn leg_walls(&self, p: P3, q: P3, skip: [usize; 2], gain: &mut [f64; NUM_BANDS]) -> bool {
+    pub fn leg_walls(&self, p: P3, q: P3, skip: [usize; 4], gain: &mut [f64; NUM_BANDS]) -> bool {
         if !self.panel_blocks(p, q) {
-            self.lit_edge(p, q, [skip[0], skip[1], usize::MAX], true, gain);
+            let [a, b, c, d] = skip;
+            self.lit_edge(p, q, [a, b, c, d, usize::MAX], true, gain);
             return true;
         }
         // The nearest edge the leg can bend around (both parts free): with two edges at
@@ -911,7 +913,8 @@ impl Geometry {
         };
         apply_edge(delta, true, gain);
         // The other edges it passes, as the straight leg does at the bent one's boundary.
-        self.lit_edge(p, q, [skip[0], skip[1], k], true, gain);
+        let [a, b, c, d] = skip;
+        self.lit_edge(p, q, [a, b, c, d, k], true, gain);
         true
     }
 }
