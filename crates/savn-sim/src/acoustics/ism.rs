@@ -394,9 +394,9 @@ impl ImageTree {
                     let du = 1e-9;
                     // The face the path meets (a convex corner diffracts for its open face).
                     let face = face_of(w, xy(cur));
-                    for end in 0..2 {
+                    for (end, apex) in g.wall_apex[j as usize].iter().enumerate() {
                         let beyond = if end == 0 { u < -du } else { u > 1.0 + du };
-                        match g.wall_apex[j as usize][end] {
+                        match *apex {
                             // A jamb, a free end or a convex corner (on its open face) at
                             // either end: the reflection fades across its boundary (lit side
                             // inside the wall, shadow side past its end). Both ends, not only
