@@ -965,6 +965,27 @@ fn transmission_through_a_short_wall_ending_on_the_line_is_continuous() {
     }
 }
 
+/// Early energy (dB) at each of `moved` re that at `rcv` (ear height), from `src`, in
+/// generated apartment `seed` (the shifted-pair test's scenes).
+fn early_change_db(seed: u64, src: [f64; 3], rcv: [f64; 2], moved: &[[f64; 2]]) -> Vec<f64> {
+    let scene = generate(LayoutKind::Apartment, seed, "shift").unwrap();
+    let cfg = AudioConfig {
+        rays: 0,
+        ..AudioConfig::default()
+    };
+    let at = |p: [f64; 2]| [p[0], p[1], cfg.ear_height];
+    let rcvs: Vec<[f64; 3]> = std::iter::once(rcv)
+        .chain(moved.iter().copied())
+        .map(at)
+        .collect();
+    let sa = SceneAcoustics::new(&scene, rcvs);
+    let tr = SourceTrace::new(&sa, &cfg, src).unwrap();
+    let e0 = pair_energies(&sa, &tr, 0).0;
+    (1..=moved.len())
+        .map(|i| 10.0 * (pair_energies(&sa, &tr, i).0 / e0).log10())
+        .collect()
+}
+
 #[test]
 fn a_reflection_off_a_short_wall_feels_both_of_its_ends() {
     // Apartment 17: a 0.5 m wall at x = 9, y 3-3.5, between a junction (no edge) and a
@@ -973,21 +994,27 @@ fn a_reflection_off_a_short_wall_feels_both_of_its_ends() {
     // inside the jamb's reflection boundary in detour. Only the nearer end's edge used to
     // count: 1 mm across the middle switched the jamb's term on (the pair's early energy
     // -1.25 dB).
-    let scene = generate(LayoutKind::Apartment, 17, "shift").unwrap();
-    let cfg = AudioConfig {
-        rays: 0,
-        ..AudioConfig::default()
-    };
-    let rcvs = vec![
-        [0.25, 0.75, cfg.ear_height],
-        [0.2492, 0.7509, cfg.ear_height],
-        [0.2508, 0.7491, cfg.ear_height],
-    ];
-    let sa = SceneAcoustics::new(&scene, rcvs);
-    let tr = SourceTrace::new(&sa, &cfg, [0.25, 5.75, 1.5]).unwrap();
-    let e: Vec<f64> = (0..3).map(|i| pair_energies(&sa, &tr, i).0).collect();
-    for i in 1..3 {
-        let de = 10.0 * (e[i] / e[0]).log10();
+    let moved = [[0.2492, 0.7509], [0.2508, 0.7491]];
+    for (i, de) in early_change_db(17, [0.25, 5.75, 1.5], [0.25, 0.75], &moved)
+        .into_iter()
+        .enumerate()
+    {
+        assert!(de.abs() < 0.5, "receiver {i}: early energy {de:+.2} dB");
+    }
+}
+
+#[test]
+fn a_corner_reflection_past_a_jamb_reads_the_same_in_either_order() {
+    // Apartment 17: from the source (9.25, 4.25) to the receiver (9.25, 0.25) a path meets
+    // the floor and the wall x = 5.5 exactly at their corner, just past the wall's end at a
+    // jamb (y = 2). Moving the receiver 1.5 mm turns it from floor-then-wall into
+    // wall-then-floor with a floor point 0.5 mm from the wall: the jamb's shadow term must
+    // not be measured from that point (a detour of 0.35 m instead of 0.011 m, 12 dB).
+    let moved = [[9.2510, 0.2485], [9.2490, 0.2515]];
+    for (i, de) in early_change_db(17, [9.25, 4.25, 1.5], [9.25, 0.25], &moved)
+        .into_iter()
+        .enumerate()
+    {
         assert!(de.abs() < 0.5, "receiver {i}: early energy {de:+.2} dB");
     }
 }

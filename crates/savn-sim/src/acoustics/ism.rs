@@ -350,6 +350,13 @@ impl ImageTree {
     ) -> Option<[f64; NUM_BANDS]> {
         pts.clear();
         let mut cur = receiver;
+        // Where the straight unfolded path into the current leg starts: `cur`, or, after floor
+        // and ceiling reflections, the point before them mirrored through them (they leave the
+        // plan and the vertical edges as they are). A wall's edge term is measured from there:
+        // a floor point right at the wall's foot makes a leg of a millimetre, from which the
+        // edge's detour would say nothing of the path's (the corner's two orders of
+        // reflection then read 12 dB apart).
+        let mut origin = receiver;
         pts.push((receiver, usize::MAX));
         let mut gain = [1.0f64; NUM_BANDS];
         let mut weight = 1.0;
@@ -407,7 +414,7 @@ impl ImageTree {
                                 if h[2] <= g.apex_top[e] && (side == 0 || side == face) =>
                             {
                                 hit_edges[end] = e;
-                                let (delta, _) = g.edge_detour(cur, im.pos, e);
+                                let (delta, _) = g.edge_detour(origin, im.pos, e);
                                 if beyond && delta >= LEG_SHADOW_MAX {
                                     return None;
                                 }
@@ -452,6 +459,11 @@ impl ImageTree {
             for b in 0..NUM_BANDS {
                 gain[b] *= refl[b].sqrt();
             }
+            origin = match im.refl {
+                Reflector::Wall(_) => hit,
+                Reflector::Floor => [origin[0], origin[1], -origin[2]],
+                Reflector::Ceiling => [origin[0], origin[1], 2.0 * g.ceiling - origin[2]],
+            };
             cur = hit;
             prev_rank = rank;
             prev_edges = hit_edges;
