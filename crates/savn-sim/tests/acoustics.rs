@@ -965,9 +965,9 @@ fn transmission_through_a_short_wall_ending_on_the_line_is_continuous() {
     }
 }
 
-/// Early energy (dB) at each of `moved` re that at `rcv` (ear height), from `src`, in
-/// generated apartment `seed` (the shifted-pair test's scenes).
-fn early_change_db(seed: u64, src: [f64; 3], rcv: [f64; 2], moved: &[[f64; 2]]) -> Vec<f64> {
+/// Asserts that the early energy at each of `moved` is within 0.5 dB of that at `rcv` (ear
+/// height), from `src`, in generated apartment `seed` (the shifted-pair test's scenes).
+fn assert_early_steady(seed: u64, src: [f64; 3], rcv: [f64; 2], moved: &[[f64; 2]]) {
     let scene = generate(LayoutKind::Apartment, seed, "shift").unwrap();
     let cfg = AudioConfig {
         rays: 0,
@@ -981,9 +981,10 @@ fn early_change_db(seed: u64, src: [f64; 3], rcv: [f64; 2], moved: &[[f64; 2]]) 
     let sa = SceneAcoustics::new(&scene, rcvs);
     let tr = SourceTrace::new(&sa, &cfg, src).unwrap();
     let e0 = pair_energies(&sa, &tr, 0).0;
-    (1..=moved.len())
-        .map(|i| 10.0 * (pair_energies(&sa, &tr, i).0 / e0).log10())
-        .collect()
+    for (i, p) in moved.iter().enumerate() {
+        let de = 10.0 * (pair_energies(&sa, &tr, i + 1).0 / e0).log10();
+        assert!(de.abs() < 0.5, "receiver {p:?}: early energy {de:+.2} dB");
+    }
 }
 
 #[test]
@@ -995,12 +996,7 @@ fn a_reflection_off_a_short_wall_feels_both_of_its_ends() {
     // count: 1 mm across the middle switched the jamb's term on (the pair's early energy
     // -1.25 dB).
     let moved = [[0.2492, 0.7509], [0.2508, 0.7491]];
-    for (i, de) in early_change_db(17, [0.25, 5.75, 1.5], [0.25, 0.75], &moved)
-        .into_iter()
-        .enumerate()
-    {
-        assert!(de.abs() < 0.5, "receiver {i}: early energy {de:+.2} dB");
-    }
+    assert_early_steady(17, [0.25, 5.75, 1.5], [0.25, 0.75], &moved);
 }
 
 #[test]
@@ -1011,12 +1007,7 @@ fn a_corner_reflection_past_a_jamb_reads_the_same_in_either_order() {
     // wall-then-floor with a floor point 0.5 mm from the wall: the jamb's shadow term must
     // not be measured from that point (a detour of 0.35 m instead of 0.011 m, 12 dB).
     let moved = [[9.2510, 0.2485], [9.2490, 0.2515]];
-    for (i, de) in early_change_db(17, [9.25, 4.25, 1.5], [9.25, 0.25], &moved)
-        .into_iter()
-        .enumerate()
-    {
-        assert!(de.abs() < 0.5, "receiver {i}: early energy {de:+.2} dB");
-    }
+    assert_early_steady(17, [9.25, 4.25, 1.5], [9.25, 0.25], &moved);
 }
 
 #[test]
