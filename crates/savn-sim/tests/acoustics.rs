@@ -800,6 +800,23 @@ fn door_scene(split: bool) -> Scene {
     .unwrap()
 }
 
+/// `scene` (a `door_scene` with fields changed) built again under `name`, so that its
+/// materials resolve anew.
+fn rebuilt(name: &str, scene: Scene) -> Scene {
+    Scene::new(
+        name,
+        "custom",
+        scene.ceiling_height,
+        "ceiling_plaster",
+        scene.walls,
+        scene.openings,
+        scene.boxes,
+        scene.rooms,
+        vec![],
+    )
+    .unwrap()
+}
+
 #[test]
 fn a_leg_over_a_box_is_continuous_across_the_shadow_boundary_of_a_jamb() {
     // A reflection's leg from (2, 1) towards x = 6 passes the door's jamb at (4, 1.5) and, in
@@ -814,18 +831,7 @@ fn a_leg_over_a_box_is_continuous_across_the_shadow_boundary_of_a_jamb() {
         height: 1.2,
         material: "wood".into(),
     });
-    let scene = Scene::new(
-        "door-box",
-        "custom",
-        scene.ceiling_height,
-        "ceiling_plaster",
-        scene.walls,
-        scene.openings,
-        scene.boxes,
-        scene.rooms,
-        vec![],
-    )
-    .unwrap();
+    let scene = rebuilt("door-box", scene);
     let (g, no_box) = (Geometry::new(&scene), Geometry::new(&door_scene(true)));
     let p = [2.0, 1.0, 1.5];
     let leg_db = |g: &Geometry, y: f64, b: usize| {
@@ -891,18 +897,7 @@ fn a_floor_reflection_on_a_threshold_meets_both_floors_at_their_mean() {
     // x = 4 blends over the 5 cm footprint from room a's wood to room b's tiles.
     let mut s = door_scene(true);
     s.rooms[1].floor_material = "tile".into();
-    let scene = Scene::new(
-        "threshold",
-        "custom",
-        s.ceiling_height,
-        "ceiling_plaster",
-        s.walls,
-        s.openings,
-        s.boxes,
-        s.rooms,
-        vec![],
-    )
-    .unwrap();
+    let scene = rebuilt("threshold", s);
     let g = Geometry::new(&scene);
     let (wood, tile) = (
         g.floor_reflectance([3.0, 2.0]).unwrap(),

@@ -338,10 +338,14 @@ impl Geometry {
 
     /// Floor material at plan point `p` (the first room containing it), if inside a room.
     pub fn floor_material(&self, p: P2) -> Option<usize> {
+        self.room_at(p).map(|r| r.2)
+    }
+
+    /// The first room containing `p`.
+    fn room_at(&self, p: P2) -> Option<&(P2, P2, usize)> {
         self.rooms
             .iter()
             .find(|(lo, hi, _)| geom::point_in_rect(p, *lo, *hi))
-            .map(|r| r.2)
     }
 
     /// [`Geometry::floor_material`], counting a point up to 1 nm outside a room (a reflection
@@ -354,15 +358,11 @@ impl Geometry {
     /// within 1 nm of it.
     fn room_near(&self, p: P2) -> Option<&(P2, P2, usize)> {
         let e = 1e-9;
-        let rooms = &self.rooms;
-        rooms
-            .iter()
-            .find(|(lo, hi, _)| geom::point_in_rect(p, *lo, *hi))
-            .or_else(|| {
-                rooms.iter().find(|(lo, hi, _)| {
-                    geom::point_in_rect(p, [lo[0] - e, lo[1] - e], [hi[0] + e, hi[1] + e])
-                })
+        self.room_at(p).or_else(|| {
+            self.rooms.iter().find(|(lo, hi, _)| {
+                geom::point_in_rect(p, [lo[0] - e, lo[1] - e], [hi[0] + e, hi[1] + e])
             })
+        })
     }
 
     /// Specular energy reflectance per band of material `mat`: `(1 - absorption)(1 -
@@ -710,7 +710,8 @@ impl Geometry {
                 return None;
             }
             let len = geom::dist(w.a, w.b);
-            let u2 = geom::scale(geom::sub(w.b, w.a), 1.0 / len.max(1e-12));
+            // Along the panel: its normal turned back a quarter.
+            let u2 = [self.normals[j][1], -self.normals[j][0]];
             let (a, u) = ([w.a[0], w.a[1], w.z0], [u2[0], u2[1], 0.0]);
             let (delta, v) = line_edge_detour(p, q, a, u, len);
             let inset = EDGE_INSET.min(len / 4.0);
@@ -733,6 +734,9 @@ impl Geometry {
     ) -> Option<(f64, usize)> {
         let mut best: Option<(f64, usize)> = None;
         let reach = EdgeReach::new(p, q, max);
+        // Walls only: furniture under a bent part attenuates by its edges, it does not take
+        // the edge away (a box grazing the part to the edge switched the leg).
+        let hidden = |at: P3| self.panel_blocks(p, at) || self.panel_blocks(at, q) || behind(at);
         for k in 0..self.apexes.len() {
             if skip.contains(&k) || !reach.near(self.apexes[k]) {
                 continue;
@@ -741,19 +745,14 @@ impl Geometry {
             if delta >= max || best.is_some_and(|b| delta >= b.0) {
                 continue;
             }
-            let at = [self.edges[k][0], self.edges[k][1], v[2]];
-            // Walls only: furniture under a bent part attenuates by its edges, it does not
-            // take the edge away (a box grazing the part to the edge switched the leg).
-            if self.panel_blocks(p, at) || self.panel_blocks(at, q) || behind(at) {
+            if hidden([self.edges[k][0], self.edges[k][1], v[2]]) {
                 continue;
             }
             best = Some((delta, k));
         }
         for (k, delta, at) in self.lintel_edges(p, q, &reach) {
-            if skip.contains(&k) || delta >= max || best.is_some_and(|b| delta >= b.0) {
-                continue;
-            }
-            if self.panel_blocks(p, at) || self.panel_blocks(at, q) || behind(at) {
+            if skip.contains(&k) || delta >= max || best.is_some_and(|b| delta >= b.0) || hidden(at)
+            {
                 continue;
             }
             best = Some((delta, k));
@@ -968,6 +967,9 @@ fn rim_point(b: &BoxObstacle, p: P3, q: P3, (t0, t1): (f64, f64)) -> P3 {
 
 /// Detour (metres) of the path p -> vertical edge -> q over the straight p-q for the edge at
 /// plan point `e` from the floor up to `top`, and the point on the edge the detour passes.
+/// (The case of [`line_edge_detour`] for a vertical edge, written out: the plan distances are
+/// the arms and the height the parameter; the hot loops call it for every edge near a leg, and
+/// the general form costs 3.6 % more of the arrivals' instructions.)
 fn vertical_edge_detour(p: P3, q: P3, e: P2, top: f64) -> (f64, P3) {
     let (dp, dq) = (geom::dist(xy(p), e), geom::dist(xy(q), e));
     let z = if dp + dq > 1e-12 {
@@ -979,8 +981,9 @@ fn vertical_edge_detour(p: P3, q: P3, e: P2, top: f64) -> (f64, P3) {
     (dist3(p, v) + dist3(v, q) - dist3(p, q), v)
 }
 
-/// [`vertical_edge_detour`] for the straight edge from `a` along the unit vector `u` for
-/// `len` metres (a lintel's bottom edge): the point of the edge where the path unfolded
+/// Detour (metres) of the path p -> edge -> q over the straight p-q for the straight edge from
+/// `a` along the unit vector `u` for `len` metres (a lintel's bottom edge; a vertical edge is
+/// the one from the floor up), and the point of the edge it passes: where the path unfolded
 /// about the edge's line crosses it, clamped to the edge.
 fn line_edge_detour(p: P3, q: P3, a: P3, u: P3, len: f64) -> (f64, P3) {
     let along = |x: P3| {
