@@ -960,9 +960,9 @@ fn transmission_through_a_short_wall_ending_on_the_line_is_continuous() {
     }
 }
 
-/// Asserts that the early energy at each of `moved` is within 0.5 dB of that at `rcv` (ear
+/// Asserts that the early energy at each of `moved` is within `tol_db` of that at `rcv` (ear
 /// height), from `src`, in generated apartment `seed` (the shifted-pair test's scenes).
-fn assert_early_steady(seed: u64, src: [f64; 3], rcv: [f64; 2], moved: &[[f64; 2]]) {
+fn assert_early_steady(seed: u64, src: [f64; 3], rcv: [f64; 2], moved: &[[f64; 2]], tol_db: f64) {
     let scene = generate(LayoutKind::Apartment, seed, "shift").unwrap();
     let cfg = AudioConfig {
         rays: 0,
@@ -978,7 +978,10 @@ fn assert_early_steady(seed: u64, src: [f64; 3], rcv: [f64; 2], moved: &[[f64; 2
     let e0 = pair_energies(&sa, &tr, 0).0;
     for (i, p) in moved.iter().enumerate() {
         let de = 10.0 * (pair_energies(&sa, &tr, i + 1).0 / e0).log10();
-        assert!(de.abs() < 0.5, "receiver {p:?}: early energy {de:+.2} dB");
+        assert!(
+            de.abs() < tol_db,
+            "receiver {p:?}: early energy {de:+.2} dB"
+        );
     }
 }
 
@@ -991,7 +994,34 @@ fn a_reflection_off_a_short_wall_feels_both_of_its_ends() {
     // count: 1 mm across the middle switched the jamb's term on (the pair's early energy
     // -1.25 dB).
     let moved = [[0.2492, 0.7509], [0.2508, 0.7491]];
-    assert_early_steady(17, [0.25, 5.75, 1.5], [0.25, 0.75], &moved);
+    assert_early_steady(17, [0.25, 5.75, 1.5], [0.25, 0.75], &moved, 0.5);
+}
+
+#[test]
+fn a_leg_bent_past_a_jamb_and_grazing_another_is_continuous() {
+    // Apartment 20: from the source (0.25, 0.25) the reflection W0-W1-W0 reaches the receiver
+    // (12.25, 6.25) by a leg cut by walls and bent around the jamb at (5, 3); the part from
+    // there to the wall point (0, 2.05) passes exactly through the jamb at (2.5, 2.5). The
+    // first jamb used to be dropped when that part was blocked (the leg switched to a jamb
+    // at (8, 3.5), 14.5 dB instead of 10.4 dB at 1 kHz; the pair +1.85 dB in 1.8 mm): now the
+    // part is bent round the second jamb on one side and passes it on its lit side on the
+    // other, 5 dB both at the boundary.
+    let moved = [[12.2482, 6.2508], [12.2518, 6.2492]];
+    assert_early_steady(20, [0.25, 0.25, 1.5], [12.25, 6.25], &moved, 0.5);
+}
+
+#[test]
+fn the_diffracted_sound_is_continuous_where_its_chain_drops_an_edge_passed_straight() {
+    // Apartment 20: from the source (0.25, 0.25) the diffracted path to the receiver
+    // (11.25, 0.75) bends at the jamb (2.5, 2.5) and passes the jamb (5, 2) exactly in line
+    // with the receiver. 1 mm to one side the best chain is [(2.5, 2.5), (5, 2)], bent at
+    // (5, 2) by a zero detour, to the other [(2.5, 2.5)], passing (5, 2) on its lit side: both
+    // 5 dB there, but the first bend's detour was taken over its neighbours, (5, 2) in one
+    // chain and the receiver in the other (the pair's early energy -2.5 dB). Left: -0.6 dB,
+    // the lit-side terms of the other edges, taken over the chain's legs (two legs meeting
+    // at (5, 2) in one chain, one straight leg in the other); within the 1 dB of issue 9.
+    let moved = [[11.2501, 0.7512], [11.2499, 0.7488]];
+    assert_early_steady(20, [0.25, 0.25, 1.5], [11.25, 0.75], &moved, 1.0);
 }
 
 #[test]
@@ -1002,7 +1032,7 @@ fn a_corner_reflection_past_a_jamb_reads_the_same_in_either_order() {
     // wall-then-floor with a floor point 0.5 mm from the wall: the jamb's shadow term must
     // not be measured from that point (a detour of 0.35 m instead of 0.011 m, 12 dB).
     let moved = [[9.2510, 0.2485], [9.2490, 0.2515]];
-    assert_early_steady(17, [9.25, 4.25, 1.5], [9.25, 0.25], &moved);
+    assert_early_steady(17, [9.25, 4.25, 1.5], [9.25, 0.25], &moved, 0.5);
 }
 
 #[test]
