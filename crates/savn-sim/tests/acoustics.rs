@@ -1004,9 +1004,9 @@ fn the_diffracted_sound_is_continuous_where_its_chain_drops_an_edge_passed_strai
     // with the receiver. 1 mm to one side the best chain is [(2.5, 2.5), (5, 2)], bent at
     // (5, 2) by a zero detour, to the other [(2.5, 2.5)], passing (5, 2) on its lit side: both
     // 5 dB there, but the first bend's detour was taken over its neighbours, (5, 2) in one
-    // chain and the receiver in the other (the pair's early energy -2.5 dB). Left: -0.6 dB,
-    // the lit-side terms of the other edges, taken over the chain's legs (two legs meeting
-    // at (5, 2) in one chain, one straight leg in the other); within the 1 dB of issue 9.
+    // chain and the receiver in the other (the pair's early energy -2.5 dB). Left: -0.61 dB,
+    // within the 1 dB of issue 9; not traced (likeliest: the other edges' lit-side terms,
+    // taken over the chain's legs, two meeting at (5, 2) in one chain, one in the other).
     let moved = [[11.2501, 0.7512], [11.2499, 0.7488]];
     assert_early_steady(20, [0.25, 0.25, 1.5], [11.25, 0.75], &moved, 1.0);
 }
