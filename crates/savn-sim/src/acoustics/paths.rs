@@ -892,8 +892,8 @@ impl Geometry {
     /// validating a whole path applies once every leg has passed the walls: most paths are
     /// lost to a wall, and the furniture's terms cost more than the walls' tests).
     pub fn leg_walls(&self, p: P3, q: P3, skip: [usize; 4], gain: &mut [f64; NUM_BANDS]) -> bool {
+        let [a, b, c, d] = skip;
         if !self.panel_blocks(p, q) {
-            let [a, b, c, d] = skip;
             self.lit_edge(p, q, [a, b, c, d, usize::MAX], true, gain);
             return true;
         }
@@ -912,7 +912,6 @@ impl Geometry {
         };
         apply_edge(delta, true, gain);
         // The other edges it passes, as the straight leg does at the bent one's boundary.
-        let [a, b, c, d] = skip;
         self.lit_edge(p, q, [a, b, c, d, k], true, gain);
         true
     }
@@ -1597,32 +1596,29 @@ const STRAIGHT_POWER: i32 = 200;
 fn chain_detours(pts: &[P2]) -> impl Iterator<Item = f64> + '_ {
     let n = pts.len();
     let leg = |i: usize| geom::dist(pts[i], pts[i + 1]);
-    let straight = |i: usize| {
+    // Per vertex: how straight the path runs through it, its arm back towards the source and
+    // its arm on to the receiver (one allocation, each weight computed once).
+    let mut rows = vec![[0.0; 3]; n];
+    for (i, row) in rows
+        .iter_mut()
+        .enumerate()
+        .take(n.saturating_sub(1))
+        .skip(1)
+    {
         let (a, b) = (geom::sub(pts[i], pts[i - 1]), geom::sub(pts[i + 1], pts[i]));
         let (na, nb) = (geom::norm(a), geom::norm(b));
-        if na < 1e-12 || nb < 1e-12 {
-            return 1.0;
-        }
-        (0.5 * (1.0 + geom::dot(a, b) / (na * nb))).powi(STRAIGHT_POWER)
-    };
-    // before[i]: the arm from vertex i back towards the source; after[i]: on to the receiver.
-    let mut before = vec![0.0; n];
-    let mut after = vec![0.0; n];
-    for i in 1..n {
-        before[i] = leg(i - 1)
-            + if i > 1 {
-                straight(i - 1) * before[i - 1]
-            } else {
-                0.0
-            };
+        row[0] = if na < 1e-12 || nb < 1e-12 {
+            1.0
+        } else {
+            (0.5 * (1.0 + geom::dot(a, b) / (na * nb))).powi(STRAIGHT_POWER)
+        };
     }
-    for i in (0..n - 1).rev() {
-        after[i] = leg(i)
-            + if i + 2 < n {
-                straight(i + 1) * after[i + 1]
-            } else {
-                0.0
-            };
+    // (The end points' weight stays 0: an arm stops at the source and at the receiver.)
+    for i in 1..n {
+        rows[i][1] = leg(i - 1) + rows[i - 1][0] * rows[i - 1][1];
+    }
+    for i in (0..n.saturating_sub(1)).rev() {
+        rows[i][2] = leg(i) + rows[i + 1][0] * rows[i + 1][2];
     }
     (1..n.saturating_sub(1)).map(move |i| {
         let v = pts[i];
@@ -1635,8 +1631,9 @@ fn chain_detours(pts: &[P2]) -> impl Iterator<Item = f64> + '_ {
                 geom::add(v, geom::scale(d, arm / l))
             }
         };
-        let (a, b) = (end(pts[i - 1], before[i]), end(pts[i + 1], after[i]));
-        (before[i] + after[i] - geom::dist(a, b)).max(0.0)
+        let [_, before, after] = rows[i];
+        let (a, b) = (end(pts[i - 1], before), end(pts[i + 1], after));
+        (before + after - geom::dist(a, b)).max(0.0)
     })
 }
 
