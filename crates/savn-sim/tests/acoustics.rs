@@ -998,6 +998,19 @@ fn a_reflection_off_a_short_wall_feels_both_of_its_ends() {
 }
 
 #[test]
+fn a_leg_bent_past_a_jamb_and_grazing_another_is_continuous() {
+    // Apartment 20: from the source (0.25, 0.25) the reflection W0-W1-W0 reaches the receiver
+    // (12.25, 6.25) by a leg cut by walls and bent around the jamb at (5, 3); the part from
+    // there to the wall point (0, 2.05) passes exactly through the jamb at (2.5, 2.5). The
+    // first jamb used to be dropped when that part was blocked (the leg switched to a jamb
+    // at (8, 3.5), 14.5 dB instead of 10.4 dB at 1 kHz; the pair +1.85 dB in 1.8 mm): now the
+    // part is bent round the second jamb on one side and passes it on its lit side on the
+    // other, 5 dB both at the boundary.
+    let moved = [[12.2482, 6.2508], [12.2518, 6.2492]];
+    assert_early_steady(20, [0.25, 0.25, 1.5], [12.25, 6.25], &moved, 0.5);
+}
+
+#[test]
 fn the_diffracted_sound_is_continuous_where_its_chain_drops_an_edge_passed_straight() {
     // Apartment 20: from the source (0.25, 0.25) the diffracted path to the receiver
     // (11.25, 0.75) bends at the jamb (2.5, 2.5) and passes the jamb (5, 2) exactly in line

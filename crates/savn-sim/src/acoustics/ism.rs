@@ -18,8 +18,8 @@ use crate::scene::geom::{self, P2};
 use crate::scene::NUM_BANDS;
 
 use super::paths::{
-    air_gain, apply_edge, dist3, face_of, sub3, unit, xy, Arrival, Geometry, JUNCTION_NUDGE,
-    LEG_SHADOW_MAX, ON_PANEL_EPS, P3, SPOT_HALF_WIDTH,
+    air_gain, apply_edge, dist3, face_of, sub3, unit, xy, Arrival, Geometry, LegWalls,
+    JUNCTION_NUDGE, LEG_SHADOW_MAX, ON_PANEL_EPS, P3, SPOT_HALF_WIDTH,
 };
 
 use super::{MIN_DISTANCE, SPEED_OF_SOUND};
@@ -94,6 +94,11 @@ fn reflect_wall(p: P3, a: P2, b: P2) -> P3 {
     let k = 2.0 * geom::dot(geom::sub(xy(p), a), n) / nn;
     [p[0] - k * n[0], p[1] - k * n[1], p[2]]
 }
+
+/// A point of a path being traced (`ImageTree::path_energy`): where it is, its step in the
+/// image chain (`usize::MAX` for the receiver and the source), and what the walls make of the
+/// leg to it from the point before (None for the receiver and for a repeated point).
+type PathPoint = (P3, usize, Option<LegWalls>);
 
 impl ImageTree {
     /// Image sources of `source` up to `order`, within `max_dist` metres of it;
@@ -200,7 +205,7 @@ impl ImageTree {
     ///   rounding, is on the wall and in the room.
     pub fn arrivals(&self, g: &Geometry, receiver: P3, out: &mut Vec<Arrival>) {
         let mut chain: Vec<u32> = Vec::with_capacity(8);
-        let mut pts: Vec<(P3, usize)> = Vec::with_capacity(10);
+        let mut pts: Vec<PathPoint> = Vec::with_capacity(10);
         let mut unfolded: Vec<P3> = Vec::with_capacity(10);
         for k in 0..self.images.len() {
             chain.clear();
@@ -246,7 +251,7 @@ impl ImageTree {
         g: &Geometry,
         chain: &[u32],
         receiver: P3,
-        pts: &mut Vec<(P3, usize)>,
+        pts: &mut Vec<PathPoint>,
         unfolded: &mut Vec<P3>,
     ) -> Option<[f64; NUM_BANDS]> {
         let Some((step, [here_at, there_at], here_share)) =
@@ -346,7 +351,7 @@ impl ImageTree {
         chain: &[u32],
         receiver: P3,
         nudge: &[P2],
-        pts: &mut Vec<(P3, usize)>,
+        pts: &mut Vec<PathPoint>,
     ) -> Option<[f64; NUM_BANDS]> {
         pts.clear();
         let mut cur = receiver;
@@ -357,7 +362,9 @@ impl ImageTree {
         // edge's detour would say nothing of the path's (the corner's two orders of
         // reflection then read 12 dB apart).
         let mut origin = receiver;
-        pts.push((receiver, usize::MAX));
+        // Each point with what the walls make of the leg to it from the one before; the legs'
+        // terms are applied once every leg has passed (most paths are lost to a wall).
+        pts.push((receiver, usize::MAX, None));
         let mut gain = [1.0f64; NUM_BANDS];
         let mut weight = 1.0;
         let mut prev_rank = usize::MAX;
@@ -453,9 +460,11 @@ impl ImageTree {
             };
             let fresh = dist3(cur, hit) > 1e-9;
             let skip = [prev_edges[0], prev_edges[1], hit_edges[0], hit_edges[1]];
-            if fresh && !g.leg_walls(cur, hit, skip, &mut gain) {
-                return None;
-            }
+            let leg = if fresh {
+                Some(g.leg_bend(cur, hit, skip)?)
+            } else {
+                None
+            };
             for b in 0..NUM_BANDS {
                 gain[b] *= refl[b].sqrt();
             }
@@ -468,22 +477,25 @@ impl ImageTree {
             prev_rank = rank;
             prev_edges = hit_edges;
             if fresh {
-                pts.push((hit, step));
+                pts.push((hit, step, leg));
             }
         }
         let skip = [prev_edges[0], prev_edges[1], usize::MAX, usize::MAX];
-        if !g.leg_walls(cur, self.source, skip, &mut gain) {
-            return None;
-        }
-        pts.push((self.source, usize::MAX));
+        let leg = g.leg_bend(cur, self.source, skip)?;
+        pts.push((self.source, usize::MAX, Some(leg)));
         if let Some(i) = pts
             .windows(3)
             .position(|w| g.vertex_blocked(w[0].0, w[1].0, w[2].0))
         {
-            let (v, step) = pts[i + 1];
+            let (v, step, _) = pts[i + 1];
             return self.junction_energy(g, chain, receiver, nudge, v, step);
         }
-        // Furniture last, once the walls let every leg through (`Geometry::leg_walls`).
+        // The legs' edge terms once the walls let every leg through, and furniture last.
+        for w in pts.windows(2) {
+            if let Some(leg) = &w[1].2 {
+                g.leg_terms(w[0].0, w[1].0, leg, &mut gain);
+            }
+        }
         if !pts
             .windows(2)
             .all(|w| g.box_term(w[0].0, w[1].0, true, &mut gain))

@@ -125,6 +125,9 @@ pub struct Geometry {
     /// free end), otherwise the sign of `cross(b - a, p - a)` of the points `p` on the corner's
     /// open side. A reflection near it, on that face, fades across the reflection boundary.
     pub wall_apex: Vec<[Option<(usize, i8)>; 2]>,
+    /// Per diffraction edge k (vertical), the walls with k at an end (in `wall_apex`): the
+    /// panels whose shadow boundary it carries (a second bend's, [`Geometry::second_bend`]).
+    edge_walls: Vec<Vec<usize>>,
     /// Per wall, the points along it where a reflection stops (or starts) without an edge
     /// model to fade it: see [`WallSplit`].
     pub wall_splits: Vec<Vec<WallSplit>>,
@@ -280,6 +283,12 @@ impl Geometry {
                 })
             })
             .collect();
+        let mut edge_walls = vec![Vec::new(); apexes.len()];
+        for (j, ends) in wall_apex.iter().enumerate() {
+            for &(k, _) in ends.iter().flatten() {
+                edge_walls[k].push(j);
+            }
+        }
         let wall_splits = wall_splits(scene);
         let normals = panels
             .iter()
@@ -315,6 +324,7 @@ impl Geometry {
             apex_top,
             corner_open,
             wall_apex,
+            edge_walls,
             wall_splits,
             absorption: table.iter().map(|m| m.absorption).collect(),
             scattering: table.iter().map(|m| m.scattering).collect(),
@@ -444,27 +454,17 @@ impl Geometry {
 
     /// Whether a wall or lintel cuts the open segment p-q (furniture left out).
     pub fn panel_blocks(&self, p: P3, q: P3) -> bool {
-        // Plan bounds first (a crossing lies in both boxes; the margin covers the intersection
-        // test's tolerance along the panel).
-        let m = 1e-6;
-        let (lo, hi) = (
-            [p[0].min(q[0]) - m, p[1].min(q[1]) - m],
-            [p[0].max(q[0]) + m, p[1].max(q[1]) + m],
-        );
-        for (w, r) in self.panels.iter().zip(&self.bounds) {
-            if r[2] < lo[0] || r[0] > hi[0] || r[3] < lo[1] || r[1] > hi[1] {
-                continue;
-            }
-            if let Some((t, _)) = geom::segment_intersection(xy(p), xy(q), w.a, w.b) {
-                if t > T_EPS && t < 1.0 - T_EPS {
-                    let z = p[2] + t * (q[2] - p[2]);
-                    if z >= w.z0 && z <= w.z1 {
-                        return true;
-                    }
-                }
-            }
-        }
-        false
+        let (lo, hi) = plan_bounds(p, q);
+        self.panels
+            .iter()
+            .zip(&self.bounds)
+            .any(|(w, r)| crosses(w, r, p, q, lo, hi))
+    }
+
+    /// Whether panel `j` cuts the open segment p-q.
+    fn panel_cuts(&self, j: usize, p: P3, q: P3) -> bool {
+        let (lo, hi) = plan_bounds(p, q);
+        crosses(&self.panels[j], &self.bounds[j], p, q, lo, hi)
     }
 
     /// Whether a path bending at `v` (a reflection point) from `prev` to `next` passes through
@@ -488,32 +488,47 @@ impl Geometry {
         if geom::norm(a) < tol || geom::norm(b) < tol {
             return false;
         }
-        // Most points lie on no panel: look for one before any trigonometry.
-        let mut any = false;
-        self.for_panel_dirs(v, &[xy(prev), xy(next)], |_| any = true);
-        if !any {
+        // Most points lie on no panel: the panel directions first (on the stack, up to 8: a
+        // junction of four walls has four; more are looked up again).
+        let ends = [xy(prev), xy(next)];
+        let (mut dirs, mut n) = ([[0.0; 2]; 8], 0);
+        self.for_panel_dirs(v, &ends, |d| {
+            if n < dirs.len() {
+                dirs[n] = d;
+            }
+            n += 1;
+        });
+        if n == 0 {
             return false;
         }
-        let angle = |w: P2| geom::cross(a, w).atan2(geom::dot(a, w));
+        // The legs' directions cut the circle into the arc from `r1` counter-clockwise to `r2`,
+        // at most a half turn, and the rest; a panel direction counts in one when it lies
+        // inside it by more than 1e-9 (the sine of its angle to either leg).
         let eps = 1e-9;
-        let mut tb = angle(b);
-        if tb <= -std::f64::consts::PI + eps {
-            tb = std::f64::consts::PI;
-        }
-        let (lo, hi) = if tb >= 0.0 { (0.0, tb) } else { (tb, 0.0) };
+        let (r1, r2) = if geom::cross(a, b) >= 0.0 {
+            (a, b)
+        } else {
+            (b, a)
+        };
+        let (n1, n2) = (geom::norm(r1), geom::norm(r2));
         let (mut in_first, mut in_second) = (false, false);
-        self.for_panel_dirs(v, &[xy(prev), xy(next)], |dir| {
-            let mut t = angle(dir);
-            if t <= -std::f64::consts::PI + eps {
-                t = std::f64::consts::PI;
-            }
-            // The legs at angles 0 and tb cut the circle into (lo, hi) and the rest.
-            if t > lo + eps && t < hi - eps {
+        let mut side = |dir: P2| {
+            let nd = geom::norm(dir);
+            let (s1, s2) = (
+                geom::cross(r1, dir) / (n1 * nd),
+                geom::cross(dir, r2) / (n2 * nd),
+            );
+            if s1 > eps && s2 > eps {
                 in_first = true;
-            } else if t > hi + eps || t < lo - eps {
+            } else if s1 < -eps || s2 < -eps {
                 in_second = true;
             }
-        });
+        };
+        if n <= dirs.len() {
+            dirs[..n].iter().for_each(|&d| side(d));
+        } else {
+            self.for_panel_dirs(v, &ends, side);
+        }
         in_first && in_second
     }
 
@@ -680,82 +695,207 @@ impl Geometry {
         vertical_edge_detour(p, q, self.apexes[k], self.apex_top[k])
     }
 
-    /// The lintels' bottom edges the segment p-q may pass within the detour `reach` was
-    /// built for: `(edge index, detour, diffraction point)`. Lintel
-    /// `i` (panel `num_walls + i`) has edge index `apexes.len() + i`, past the vertical
-    /// edges'; its diffraction point is the edge's point inset [`EDGE_INSET`] down into the
-    /// opening and along the edge away from the jambs (for the visibility of bent legs).
-    fn lintel_edges<'a>(
-        &'a self,
-        p: P3,
-        q: P3,
-        reach: &'a EdgeReach,
-    ) -> impl Iterator<Item = (usize, f64, P3)> + 'a {
+    /// The bottom edge of the lintel of panel `j` when the segment p-q may pass it within the
+    /// detour `reach` was built for: the detour, the point of the edge passed and the
+    /// diffraction point, inset [`EDGE_INSET`] down into the opening and along the edge away
+    /// from the jambs (for the visibility of bent legs). Its edge index is `apexes.len() + j -
+    /// num_walls`, past the vertical edges'.
+    fn lintel_edge(&self, j: usize, p: P3, q: P3, reach: &EdgeReach) -> Option<(f64, P3, P3)> {
         // A way from p to q through a point at height z0 above both is at least as long as
         // the straight line from p to q mirrored in the plane z = z0: a lintel's edge that
         // high is out of reach when that already exceeds the detour (and below both, the
         // same with the floor's side).
-        let plan2 = reach.dd;
         let limit = reach.len + reach.max;
-        let base = self.apexes.len();
-        (self.num_walls..self.panels.len()).filter_map(move |j| {
-            let (w, r) = (&self.panels[j], &self.bounds[j]);
-            let (min, max) = ([r[0], r[1]], [r[2], r[3]]);
-            let rise = (2.0 * w.z0 - p[2] - q[2]).abs();
-            let beyond = w.z0 > p[2].max(q[2]) || w.z0 < p[2].min(q[2]);
-            if !reach.overlaps(min, max)
-                || (beyond && plan2 + rise * rise >= limit * limit)
-                || reach.line_clear(min, max)
-            {
-                return None;
-            }
-            let len = geom::dist(w.a, w.b);
-            // Along the panel: its normal turned back a quarter.
-            let u2 = [self.normals[j][1], -self.normals[j][0]];
-            let (a, u) = ([w.a[0], w.a[1], w.z0], [u2[0], u2[1], 0.0]);
-            let (delta, v) = line_edge_detour(p, q, a, u, len);
-            let inset = EDGE_INSET.min(len / 4.0);
-            let s = geom::dot(geom::sub(xy(v), w.a), u2).clamp(inset, len - inset);
-            let at = [w.a[0] + s * u2[0], w.a[1] + s * u2[1], w.z0 - EDGE_INSET];
-            Some((base + j - self.num_walls, delta, at))
-        })
+        let (w, r) = (&self.panels[j], &self.bounds[j]);
+        let (min, max) = ([r[0], r[1]], [r[2], r[3]]);
+        let rise = (2.0 * w.z0 - p[2] - q[2]).abs();
+        let beyond = w.z0 > p[2].max(q[2]) || w.z0 < p[2].min(q[2]);
+        if !reach.overlaps(min, max)
+            || (beyond && reach.dd + rise * rise >= limit * limit)
+            || reach.line_clear(min, max)
+        {
+            return None;
+        }
+        let len = geom::dist(w.a, w.b);
+        // Along the panel: its normal turned back a quarter.
+        let u2 = [self.normals[j][1], -self.normals[j][0]];
+        let (a, u) = ([w.a[0], w.a[1], w.z0], [u2[0], u2[1], 0.0]);
+        let (delta, v) = line_edge_detour(p, q, a, u, len);
+        let inset = EDGE_INSET.min(len / 4.0);
+        let s = geom::dot(geom::sub(xy(v), w.a), u2).clamp(inset, len - inset);
+        let at = [w.a[0] + s * u2[0], w.a[1] + s * u2[1], w.z0 - EDGE_INSET];
+        Some((delta, v, at))
     }
 
-    /// The smallest detour below `max` of an edge for the segment p-q, vertical or a lintel's
-    /// bottom edge, leaving out the edges in `skip`, whose diffraction point is in sight of
-    /// both ends of the segment and not ruled out by `behind`.
+    /// The edge the segment p-q bends around with the least attenuation ([`bend_rank`]),
+    /// vertical or a lintel's bottom edge, its total detour below `max`, leaving out the edges
+    /// in `skip`: one whose diffraction point is in sight of both ends and not ruled out by
+    /// `behind_p` / `behind_q` (the leg leaving p / q on the wrong side of a panel there), or
+    /// one whose diffraction point is out of sight of one end, the part to that end bent
+    /// around a second edge ([`Geometry::second_bend`]). The second bend keeps a leg whose
+    /// part past the first edge grazes another edge continuous: on the lit side that part
+    /// passes it (its lit term, [`Geometry::lit_edge`]), on the shadow side it bends round it,
+    /// both 5 dB at the boundary; before, the first edge was dropped there and the leg
+    /// switched to another edge (10 dB against 14 dB at 1 kHz).
     fn nearest_edge(
         &self,
         p: P3,
         q: P3,
         skip: [usize; 4],
         max: f64,
-        behind: impl Fn(P3) -> bool,
-    ) -> Option<(f64, usize)> {
-        let mut best: Option<(f64, usize)> = None;
+        behind_p: impl Fn(P3) -> bool,
+        behind_q: impl Fn(P3) -> bool,
+    ) -> Option<Bend> {
         let reach = EdgeReach::new(p, q, max);
-        // Walls only: furniture under a bent part attenuates by its edges, it does not take
-        // the edge away (a box grazing the part to the edge switched the leg).
-        let hidden = |at: P3| self.panel_blocks(p, at) || self.panel_blocks(at, q) || behind(at);
-        for k in 0..self.apexes.len() {
-            if skip.contains(&k) || !reach.near(self.apexes[k]) {
-                continue;
+        let vertical = (0..self.apexes.len())
+            .filter(|&k| !skip.contains(&k) && reach.near(self.apexes[k]))
+            .map(|k| {
+                let (delta, v) = self.edge_detour(p, q, k);
+                (delta, k, v, [self.edges[k][0], self.edges[k][1], v[2]])
+            });
+        let base = self.apexes.len();
+        let lintels = (self.num_walls..self.panels.len()).filter_map(|j| {
+            let k = base + j - self.num_walls;
+            if skip.contains(&k) {
+                return None;
             }
-            let (delta, v) = self.edge_detour(p, q, k);
-            if delta >= max || best.is_some_and(|b| delta >= b.0) {
-                continue;
+            let (delta, v, at) = self.lintel_edge(j, p, q, &reach)?;
+            Some((delta, k, v, at))
+        });
+        // (On the stack up to CANDS: a leg has a handful within reach. Per candidate, whether
+        // p's / q's side hides it; None: the walls leave that side free, its vertex test not
+        // yet made.)
+        const CANDS: usize = 8;
+        let mut buf = [(f64::INFINITY, usize::MAX, [0.0; 3], [0.0; 3], None, None); CANDS];
+        let (mut n, mut spill) = (0, Vec::new());
+        for (delta, k, v, at) in vertical.chain(lintels) {
+            if delta < max {
+                if n < CANDS {
+                    buf[n] = (delta, k, v, at, None, None);
+                    n += 1;
+                } else {
+                    spill.push((delta, k, v, at, None, None));
+                }
             }
-            if hidden([self.edges[k][0], self.edges[k][1], v[2]]) {
-                continue;
-            }
-            best = Some((delta, k));
         }
-        for (k, delta, at) in self.lintel_edges(p, q, &reach) {
-            if skip.contains(&k) || delta >= max || best.is_some_and(|b| delta >= b.0) || hidden(at)
-            {
+        let cands = if spill.is_empty() {
+            &mut buf[..n]
+        } else {
+            spill.splice(0..0, buf.iter().copied());
+            &mut spill[..]
+        };
+        // By detour (stable: of two edges at the same detour the first stays first). The bend
+        // terms fall with the detour, and a second bend costs at least the boundary's 5 dB:
+        // the first edge in sight of both ends is the best single bend, and only edges before
+        // it may give a better double one.
+        cands.sort_by(|x, y| x.0.total_cmp(&y.0));
+        // The first in sight of both ends (walls only: furniture under a bent part attenuates
+        // by its edges, it does not take the edge away; a box grazing the part to the edge
+        // switched the leg), the walls' tests before the dearer vertex tests.
+        let first = cands.iter_mut().position(|c| {
+            let (bp, bq) = (self.panel_blocks(p, c.3), self.panel_blocks(c.3, q));
+            (c.4, c.5) = (bp.then_some(true), bq.then_some(true));
+            if bp || bq {
+                return false;
+            }
+            let hp = behind_p(c.3);
+            c.4 = Some(hp);
+            if hp {
+                return false;
+            }
+            let hq = behind_q(c.3);
+            c.5 = Some(hq);
+            !hq
+        });
+        let mut best = first.map(|i| Bend {
+            k: cands[i].1,
+            delta: cands[i].0,
+            v: cands[i].2,
+            second: None,
+        });
+        // A double bend takes at least the boundary's 5 dB twice: never better than a single
+        // bend below `double_cut`.
+        if best.is_some_and(|b| b.delta <= double_cut()) {
+            return best;
+        }
+        let mut best_rank = best.map_or(0.0, |b| bend_rank(b.delta, None));
+        for &(delta, k, v, at, hp, hq) in &cands[..first.unwrap_or(cands.len())] {
+            if bend_rank(delta, None) * AT_BOUNDARY <= best_rank {
+                break;
+            }
+            // Not in sight of both: where p's side does not hide it, q's does.
+            let hp = hp.unwrap_or_else(|| behind_p(at));
+            let hq = !hp || hq.unwrap_or_else(|| behind_q(at));
+            let others = cands.iter().map(|c| c.1).filter(|&c| c != k);
+            let second = match (hp, hq) {
+                (true, false) => self.second_bend((p, v), (p, at), others, max - delta, &behind_p),
+                (false, true) => self.second_bend((v, q), (q, at), others, max - delta, &behind_q),
+                _ => None,
+            };
+            let Some((k2, d2)) = second else {
+                continue;
+            };
+            let rank = bend_rank(delta, Some(d2));
+            if rank > best_rank {
+                best_rank = rank;
+                best = Some(Bend {
+                    k,
+                    delta,
+                    v,
+                    second: Some((k2, d2)),
+                });
+            }
+        }
+        best
+    }
+
+    /// The second bend of a leg whose first bend, at `v` (diffraction point `at`), is out of
+    /// sight of the leg's end `end`: of the leg's other candidate edges `cands` (edge, plan
+    /// point of a lintel's), the one ending a panel that cuts the part from `at` to `end` (at
+    /// the second edge's shadow boundary the panel ending there is what cuts it) with the
+    /// smallest detour below `max` over the part `a`-`b` (`v` and `end`, in the leg's order),
+    /// its diffraction point in sight of `at` and of `end` and not ruled out there by `behind`.
+    /// Only the leg's candidates: the twice bent leg is at least as long as the leg bent round
+    /// the second edge alone, so that edge's detour over the whole leg is below the leg's
+    /// limit too.
+    fn second_bend(
+        &self,
+        (a, b): (P3, P3),
+        (end, at): (P3, P3),
+        cands: impl Iterator<Item = usize>,
+        max: f64,
+        behind: impl Fn(P3) -> bool,
+    ) -> Option<(usize, f64)> {
+        let mut best: Option<(usize, f64)> = None;
+        let base = self.apexes.len();
+        for k in cands {
+            let (delta, at2) = if k < base {
+                if !self.edge_walls[k]
+                    .iter()
+                    .any(|&j| self.panel_cuts(j, at, end))
+                {
+                    continue;
+                }
+                let (delta, v2) = self.edge_detour(a, b, k);
+                (delta, [self.edges[k][0], self.edges[k][1], v2[2]])
+            } else {
+                let j = self.num_walls + k - base;
+                if !self.panel_cuts(j, at, end) {
+                    continue;
+                }
+                let reach = EdgeReach::new(a, b, max);
+                match self.lintel_edge(j, a, b, &reach) {
+                    Some((delta, _, at2)) => (delta, at2),
+                    None => continue,
+                }
+            };
+            if delta >= max || best.is_some_and(|b| delta >= b.1) {
                 continue;
             }
-            best = Some((delta, k));
+            if self.panel_blocks(at, at2) || self.panel_blocks(at2, end) || behind(at2) {
+                continue;
+            }
+            best = Some((k, delta));
         }
         best
     }
@@ -775,7 +915,14 @@ impl Geometry {
         gain: &mut [f64; NUM_BANDS],
     ) -> bool {
         let none = usize::MAX;
-        self.lit_edge(p, q, [skip[0], skip[1], none, none, none], false, gain);
+        self.lit_edge(
+            p,
+            q,
+            None,
+            [skip[0], skip[1], none, none, none, none],
+            false,
+            gain,
+        );
         self.box_term(p, q, leg, gain)
     }
 
@@ -788,27 +935,77 @@ impl Geometry {
     /// bent around that jamb, which passes the other jamb on its lit side. With `lintels`
     /// (reflection legs) the lintels' bottom edges too: a leg through an opening just below
     /// its lintel meets there the leg bent under it ([`Geometry::leg_walls`]).
-    fn lit_edge(&self, p: P3, q: P3, skip: [usize; 5], lintels: bool, gain: &mut [f64; NUM_BANDS]) {
+    ///
+    /// A leg bent at `via` takes each edge's smaller detour over the straight p-q and over its
+    /// two parts p-via and via-q: at the bend's boundary the parts lie on the straight line
+    /// (whose detour is the smaller, so the free leg's terms are met), and a part grazing an
+    /// edge takes its 5 dB there, as the leg bent round it too takes ([`Geometry::second_bend`]).
+    fn lit_edge(
+        &self,
+        p: P3,
+        q: P3,
+        via: Option<P3>,
+        skip: [usize; 6],
+        lintels: bool,
+        gain: &mut [f64; NUM_BANDS],
+    ) {
         let reach = EdgeReach::new(p, q, LIT_MAX);
+        let parts = via.map(|v| {
+            [
+                (p, v, EdgeReach::new(p, v, LIT_MAX)),
+                (v, q, EdgeReach::new(v, q, LIT_MAX)),
+            ]
+        });
+        let part = |i: usize| parts.as_ref().map(|ps| (ps[i].0, ps[i].1, &ps[i].2));
+        let segments = [Some((p, q, &reach)), part(0), part(1)];
         for k in 0..self.apexes.len() {
-            if skip.contains(&k) || !reach.near(self.apexes[k]) {
+            if skip.contains(&k) {
                 continue;
             }
-            let (delta, v) = self.edge_detour(p, q, k);
-            if delta >= LIT_MAX {
-                continue;
+            // The smallest detour over the segments, and that segment's ends.
+            let mut near: Option<(f64, P3, P3, f64)> = None;
+            for &(a, b, r) in segments.iter().flatten() {
+                if !r.near(self.apexes[k]) {
+                    continue;
+                }
+                let (delta, v) = self.edge_detour(a, b, k);
+                if delta < LIT_MAX && near.is_none_or(|n| delta < n.0) {
+                    near = Some((delta, a, b, v[2]));
+                }
             }
-            let at = [self.edges[k][0], self.edges[k][1], v[2]];
+            let Some((delta, a, b, z)) = near else {
+                continue;
+            };
+            let at = [self.edges[k][0], self.edges[k][1], z];
             if self.corner_open[k].is_some()
-                && (self.panel_blocks(p, at) || self.panel_blocks(at, q))
+                && (self.panel_blocks(a, at) || self.panel_blocks(at, b))
             {
                 continue;
             }
             apply_edge(delta, false, gain);
         }
         if lintels {
-            for (k, delta, _) in self.lintel_edges(p, q, &reach) {
-                if !skip.contains(&k) {
+            // The segments' grown plan bounds together, a cheap first test per lintel.
+            let (mut lo, mut hi) = (reach.lo, reach.hi);
+            for &(_, _, r) in segments.iter().flatten() {
+                lo = [lo[0].min(r.lo[0]), lo[1].min(r.lo[1])];
+                hi = [hi[0].max(r.hi[0]), hi[1].max(r.hi[1])];
+            }
+            let base = self.apexes.len();
+            for j in self.num_walls..self.panels.len() {
+                let b = &self.bounds[j];
+                if b[0] > hi[0] || b[2] < lo[0] || b[1] > hi[1] || b[3] < lo[1] {
+                    continue;
+                }
+                if skip.contains(&(base + j - self.num_walls)) {
+                    continue;
+                }
+                let delta = segments
+                    .iter()
+                    .flatten()
+                    .filter_map(|&(a, b, r)| self.lintel_edge(j, a, b, r).map(|x| x.0))
+                    .fold(f64::INFINITY, f64::min);
+                if delta < LIT_MAX {
                     apply_edge(delta, false, gain);
                 }
             }
@@ -892,29 +1089,144 @@ impl Geometry {
     /// validating a whole path applies once every leg has passed the walls: most paths are
     /// lost to a wall, and the furniture's terms cost more than the walls' tests).
     pub fn leg_walls(&self, p: P3, q: P3, skip: [usize; 4], gain: &mut [f64; NUM_BANDS]) -> bool {
+        let Some(walls) = self.leg_bend(p, q, skip) else {
+            return false;
+        };
+        self.leg_terms(p, q, &walls, gain);
+        true
+    }
+
+    /// What the walls make of the leg p-q ([`Geometry::leg_walls`] in two steps): None when
+    /// they take it away, else whether and round what it bends. Its terms follow from that
+    /// ([`Geometry::leg_terms`]), which a caller validating a whole path applies once every
+    /// leg has passed: most paths are lost to a wall, most of them after other legs passed.
+    pub fn leg_bend(&self, p: P3, q: P3, skip: [usize; 4]) -> Option<LegWalls> {
         let [a, b, c, d] = skip;
         if !self.panel_blocks(p, q) {
-            self.lit_edge(p, q, [a, b, c, d, usize::MAX], true, gain);
-            return true;
+            let skip = [a, b, c, d, usize::MAX, usize::MAX];
+            return Some(LegWalls { bend: None, skip });
         }
-        // The nearest edge the leg can bend around (both parts free): with two edges at
-        // about the same detour (the two jambs of a door), a millimetre must not switch the
-        // leg from one it can bend around to one it cannot.
+        // The edge the leg bends around with the least attenuation (both parts free, or one
+        // bent round a second edge): with two edges at about the same detour (the two jambs of
+        // a door), a millimetre must not switch the leg from one it can bend around to one it
+        // cannot.
         // A leg that starts on a reflecting panel leaves it on the reflecting face, the
         // face its other end is on: an edge past the panel's back (a corner where the
         // reflecting wall meets another) is out of reach, though the part of the leg to it
         // crosses the panel only at its own end point.
-        let best = self.nearest_edge(p, q, skip, LEG_SHADOW_MAX, |at| {
-            self.vertex_blocked(at, p, q) || self.vertex_blocked(at, q, p)
-        });
-        let Some((delta, k)) = best else {
-            return false;
-        };
-        apply_edge(delta, true, gain);
+        let bend = self.nearest_edge(
+            p,
+            q,
+            skip,
+            LEG_SHADOW_MAX,
+            |at| self.vertex_blocked(at, p, q),
+            |at| self.vertex_blocked(at, q, p),
+        )?;
         // The other edges it passes, as the straight leg does at the bent one's boundary.
-        self.lit_edge(p, q, [a, b, c, d, k], true, gain);
-        true
+        let k2 = bend.second.map_or(usize::MAX, |s| s.0);
+        let skip = [a, b, c, d, bend.k, k2];
+        Some(LegWalls {
+            bend: Some(bend),
+            skip,
+        })
     }
+
+    /// Multiplies the wall edges' terms of the leg p-q into `gain`, as [`Geometry::leg_bend`]
+    /// found it (`walls`): a bent leg's shadow-side terms and the lit-side terms of every other
+    /// edge it passes.
+    pub fn leg_terms(&self, p: P3, q: P3, walls: &LegWalls, gain: &mut [f64; NUM_BANDS]) {
+        if let Some(bend) = walls.bend {
+            apply_bend(bend.delta, bend.second.map(|s| s.1), gain);
+        }
+        let via = walls.bend.map(|b| b.v);
+        self.lit_edge(p, q, via, walls.skip, true, gain);
+    }
+}
+
+/// A reflection leg as the walls leave it ([`Geometry::leg_bend`]): free or bent, and the
+/// edges left out of its lit-side terms.
+#[derive(Clone, Copy, Debug)]
+pub struct LegWalls {
+    bend: Option<Bend>,
+    skip: [usize; 6],
+}
+
+/// A reflection leg's bend ([`Geometry::nearest_edge`]): the edge, its detour over the
+/// straight leg and the point of it the leg passes, and a second bend on one part of the leg
+/// (edge, detour over that part) when the first edge's diffraction point is out of sight of
+/// that part's end.
+#[derive(Clone, Copy, Debug)]
+struct Bend {
+    k: usize,
+    delta: f64,
+    v: P3,
+    second: Option<(usize, f64)>,
+}
+
+/// The amplitude factor at 1 kHz of a leg bent by detours `d1` (and `d2`, a second bend), as
+/// [`apply_bend`] multiplies it in: what [`Geometry::nearest_edge`] ranks bends by (one band:
+/// the bend terms' bands fall together; a single bend's rank falls with its detour).
+fn bend_rank(d1: f64, d2: Option<f64>) -> f64 {
+    fade_weight(d1 + d2.unwrap_or(0.0), LEG_SHADOW_FADE, LEG_SHADOW_MAX)
+        * edge_gain(d1, true, RANK_HZ)
+        * d2.map_or(1.0, |d| edge_gain(d, true, RANK_HZ))
+}
+
+/// The band [`bend_rank`] ranks by.
+const RANK_HZ: f64 = 1000.0;
+
+/// The detour of a single bend as weak as the strongest double one, `bend_rank(d, None) =
+/// AT_BOUNDARY^2` (both of its bends at their boundary): a single bend below it is never
+/// bettered by a double one.
+fn double_cut() -> f64 {
+    static CUT: std::sync::OnceLock<f64> = std::sync::OnceLock::new();
+    *CUT.get_or_init(|| {
+        let target = AT_BOUNDARY * AT_BOUNDARY;
+        let (mut lo, mut hi) = (0.0, LEG_SHADOW_MAX);
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if bend_rank(mid, None) > target {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        lo
+    })
+}
+
+/// Multiplies the shadow-side terms of a bent leg's detours `d1` (and `d2`) into `gain`,
+/// faded out by their sum between [`LEG_SHADOW_FADE`] and [`LEG_SHADOW_MAX`].
+fn apply_bend(d1: f64, d2: Option<f64>, gain: &mut [f64; NUM_BANDS]) {
+    let fade = fade_weight(d1 + d2.unwrap_or(0.0), LEG_SHADOW_FADE, LEG_SHADOW_MAX);
+    for (b, g) in gain.iter_mut().enumerate() {
+        let f = BANDS_HZ[b];
+        *g *= fade * edge_gain(d1, true, f) * d2.map_or(1.0, |d| edge_gain(d, true, f));
+    }
+}
+
+/// The plan bounds of the segment p-q grown by 1 um (the intersection test's tolerance along
+/// a panel), for the panels' bounds-first tests.
+fn plan_bounds(p: P3, q: P3) -> (P2, P2) {
+    let m = 1e-6;
+    (
+        [p[0].min(q[0]) - m, p[1].min(q[1]) - m],
+        [p[0].max(q[0]) + m, p[1].max(q[1]) + m],
+    )
+}
+
+/// Whether panel `w` (plan bounds `r`) cuts the open segment p-q, given the segment's
+/// [`plan_bounds`] `lo`, `hi`: the bounds first (a crossing lies in both boxes).
+#[inline]
+fn crosses(w: &Panel, r: &[f64; 4], p: P3, q: P3, lo: P2, hi: P2) -> bool {
+    if r[2] < lo[0] || r[0] > hi[0] || r[3] < lo[1] || r[1] > hi[1] {
+        return false;
+    }
+    let Some((t, _)) = geom::segment_intersection(xy(p), xy(q), w.a, w.b) else {
+        return false;
+    };
+    let z = p[2] + t * (q[2] - p[2]);
+    t > T_EPS && t < 1.0 - T_EPS && z >= w.z0 && z <= w.z1
 }
 
 /// Where furniture box `b` cuts the open segment p-q: the segment's parameters of entry and
@@ -1334,14 +1646,19 @@ pub fn apply_edge(delta: f64, shadow: bool, gain: &mut [f64; NUM_BANDS]) {
 /// Multiplies the shadow-side term of a detour `delta` into `gain`, faded out (raised cosine
 /// in energy) from full weight at `from` to nothing at `max`.
 fn apply_faded(delta: f64, from: f64, max: f64, gain: &mut [f64; NUM_BANDS]) {
-    let fade = if delta <= from {
+    let fade = fade_weight(delta, from, max);
+    for (b, g) in gain.iter_mut().enumerate() {
+        *g *= fade * edge_gain(delta, true, BANDS_HZ[b]);
+    }
+}
+
+/// The amplitude weight of a raised-cosine fade (in energy) from 1 at `from` to 0 at `max`.
+fn fade_weight(delta: f64, from: f64, max: f64) -> f64 {
+    if delta <= from {
         1.0
     } else {
         let u = ((delta - from) / (max - from)).min(1.0);
         (0.5 * (1.0 + (std::f64::consts::PI * u).cos())).sqrt()
-    };
-    for (b, g) in gain.iter_mut().enumerate() {
-        *g *= fade * edge_gain(delta, true, BANDS_HZ[b]);
     }
 }
 
@@ -1357,6 +1674,9 @@ fn apply_shadow(delta: f64, gain: &mut [f64; NUM_BANDS]) {
 pub fn air_gain(d: f64) -> [f64; NUM_BANDS] {
     std::array::from_fn(|b| 10f64.powf(-AIR_DB_PER_M[b] * d / 20.0))
 }
+
+/// 10^(-5/20): the edge term's 5 dB of both sides at the shadow boundary.
+const AT_BOUNDARY: f64 = 0.562_341_325_190_349_1;
 
 /// Edge attenuation (dB) for a detour `delta` (metres, >= 0) at frequency `f`: in the shadow
 /// (`shadow` true) Maekawa's [`maekawa_db`]; on the lit side Kurze & Anderson's
@@ -1381,8 +1701,6 @@ pub fn edge_db(delta: f64, shadow: bool, f: f64) -> f64 {
 /// 10^(-1/4) tanh(x) / x in the shadow (at least the cap's 10^(-25/20)), 10^(-1/4) tan(x) / x on
 /// the lit side (at most 1). The hot loop of the image sources calls it per band and leg.
 pub fn edge_gain(delta: f64, shadow: bool, f: f64) -> f64 {
-    // 10^(-5/20): the 5 dB of both sides at the boundary.
-    const AT_BOUNDARY: f64 = 0.562_341_325_190_349_1;
     // 10^(-MAX_DIFFRACTION_DB / 20), the 25 dB cap.
     const AT_CAP: f64 = 0.056_234_132_519_034_91;
     let n = 2.0 * delta.max(0.0) * f / SPEED_OF_SOUND;
@@ -1391,6 +1709,10 @@ pub fn edge_gain(delta: f64, shadow: bool, f: f64) -> f64 {
         return AT_BOUNDARY;
     }
     if shadow {
+        // tanh <= 1: from x = 10 on (AT_BOUNDARY / 10 = AT_CAP) the cap holds.
+        if x >= 10.0 {
+            return AT_CAP;
+        }
         (AT_BOUNDARY * x.tanh() / x).max(AT_CAP)
     } else if x >= 1.2 {
         1.0
