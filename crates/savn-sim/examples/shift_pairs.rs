@@ -1,8 +1,10 @@
 //! The occluded node pairs of `occluded_pairs_do_not_change_when_shifted_by_a_millimetre`
-//! (tests/acoustics.rs: same scenes, sources and shifts) whose early energy changes by >= 1 dB
-//! when the receiver moves 1-2 mm, and per pair the paths whose share of the early energy
-//! changes most (reflectors named from the source on; `direct0` the direct or transmitted
-//! sound, `direct1` the diffracted path): what issue 9's "< 1 dB for every pair" trips on.
+//! (tests/acoustics.rs: same scenes, sources, shifts and configuration) whose early energy (the
+//! discrete arrivals) or total energy (with the ray-traced tail) changes by >= 1 dB when the
+//! receiver moves 1-2 mm, both levels re the free field at 1 m, and per pair the paths whose
+//! share of the early energy changes most (reflectors named from the source on; `direct0` the
+//! direct or transmitted sound, `direct1` the diffracted path): what issue 9's "< 1 dB for
+//! every pair" trips on.
 //!
 //! `cargo run --release -p savn-sim --example shift_pairs [SEED | FROM..TO]` (a range of
 //! scene seeds beyond the test's 0..8 checks that the listing holds on scenes the test never saw)
@@ -74,11 +76,8 @@ fn per_path(sa: &SceneAcoustics, tr: &SourceTrace, r: [f64; 3]) -> Vec<(String, 
 }
 
 fn main() {
-    // Early energy only: no ray-traced tail.
-    let cfg = AudioConfig {
-        rays: 0,
-        ..AudioConfig::default()
-    };
+    // The test's configuration: the discrete arrivals (early) and the ray-traced tail.
+    let cfg = AudioConfig::default();
     // One seed of the test's eight, or a range of scene seeds ("8..24") past the test's.
     let usage = "usage: shift_pairs [SEED | FROM..TO]";
     let arg = std::env::args().nth(1);
@@ -91,7 +90,7 @@ fn main() {
         None => (0..8, None),
     };
     let mut next = savn_sim::util::xorshift_unit(0x9E37_79B9_7F4A_7C15);
-    let (mut pairs, mut n1, mut n3) = (0, 0, 0);
+    let (mut pairs, mut n1, mut n3, mut t1) = (0, 0, 0, 0);
     for seed in seeds {
         let kind = [LayoutKind::Apartment, LayoutKind::Hotel][(seed % 4 == 3) as usize];
         let scene = generate(kind, seed, "shift").unwrap();
@@ -131,14 +130,28 @@ fn main() {
                 let (ea, eb): (f64, f64) =
                     (a.iter().map(|x| x.1).sum(), b.iter().map(|x| x.1).sum());
                 let de = 10.0 * (eb / ea).log10();
-                if de.abs() < 1.0 {
+                // The tail's energy at both receivers (band mean, as the arrivals').
+                let tail = |i: usize| -> f64 {
+                    tr.hist
+                        .receiver(i)
+                        .iter()
+                        .map(|&v| f64::from(v))
+                        .sum::<f64>()
+                        / NUM_BANDS as f64
+                };
+                let (ta, tb) = (ea + tail(k), eb + tail(n as usize + k));
+                let dt = 10.0 * (tb / ta).log10();
+                t1 += usize::from(dt.abs() >= 1.0);
+                if de.abs() < 1.0 && dt.abs() < 1.0 {
                     continue;
                 }
-                n1 += 1;
+                n1 += usize::from(de.abs() >= 1.0);
                 n3 += usize::from(de.abs() >= 3.0);
+                // Levels re the free field's energy at 1 m (1 in these units).
                 println!(
-                    "seed {seed} src {s} {:?} rcv {k} {:?} -> [{:.4}, {:.4}]: early {de:+.2} dB, crossed {crossed:?}",
-                    [src[0], src[1]], [node[0], node[1]], shifted[k][0], shifted[k][1]
+                    "seed {seed} src {s} {:?} rcv {k} {:?} -> [{:.4}, {:.4}]: early {de:+.2} dB, total {dt:+.2} dB; early {:.1} dB, total {:.1} dB re 1 m; crossed {crossed:?}",
+                    [src[0], src[1]], [node[0], node[1]], shifted[k][0], shifted[k][1],
+                    10.0 * ea.log10(), 10.0 * ta.log10()
                 );
                 let mut names: Vec<&String> = a
                     .iter()
@@ -169,5 +182,5 @@ fn main() {
             }
         }
     }
-    println!("{pairs} pairs, >=1 dB {n1}, >=3 dB {n3}");
+    println!("{pairs} pairs, early >=1 dB {n1}, >=3 dB {n3}; total >=1 dB {t1}");
 }
