@@ -850,8 +850,8 @@ impl Geometry {
     }
 
     /// The second bend of a leg whose first bend, at `v` (diffraction point `at`), is out of
-    /// sight of the leg's end `end`: of the leg's other candidate edges `cands` (edge, plan
-    /// point of a lintel's), the one ending a panel that cuts the part from `at` to `end` (at
+    /// sight of the leg's end `end`: of the leg's other candidate edges `cands` (by edge
+    /// index), the one ending a panel that cuts the part from `at` to `end` (at
     /// the second edge's shadow boundary the panel ending there is what cuts it) with the
     /// smallest detour below `max` over the part `a`-`b` (`v` and `end`, in the leg's order),
     /// its diffraction point in sight of `at` and of `end` and not ruled out there by `behind`.
