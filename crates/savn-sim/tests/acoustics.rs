@@ -1073,6 +1073,31 @@ fn the_diffracted_sound_is_continuous_where_its_chain_drops_an_edge_passed_strai
 }
 
 #[test]
+fn a_reflection_at_a_shared_wall_end_keeps_both_orders_of_a_ceiling_corner_after_it() {
+    // Apartment 36: from the source (10.75, 9.25) the receiver (6.75, 9.25) hears a path that
+    // meets the line x = 4 exactly where the collinear walls y 4-6.5 and y 6.5-9.5 meet, then
+    // the wall y = 4.5 at its top corner with the ceiling. The point at the shared end is
+    // traced 1 mm to either side, and the two sides meet the corner in opposite orders (wall
+    // then ceiling on one, ceiling then wall on the other). With the receiver moved 0.07 mm
+    // the path traced unmoved meets the ceiling 0.03 mm past that wall's line, its corner
+    // outside its leg in the first order, and that side was dropped untraced: half of the
+    // pair's strongest reflection lost (-1.36 dB in early energy).
+    let moved = [[6.7495, 9.2487], [6.7505, 9.2513], [6.74998, 9.24993]];
+    assert_early_steady(36, [10.75, 9.25, 1.5], [6.75, 9.25], &moved, 0.5);
+}
+
+#[test]
+fn two_reflections_at_one_point_need_a_corner_on_the_paths_side() {
+    // Apartment 32: from the source (10.75, 5.25) the receiver (5.25, 5.25) hears a path off
+    // the wall x = 8 that meets the line x = 5 exactly at (5, 2.5), where the walls y 2-2.5
+    // and y 2.5-4 meet and the wall y = 2.5, x 0-5, ends behind them. Two reflections at
+    // that point counted (on x = 5's east face, then on the wall behind it, at a quarter for
+    // each of the collinear walls); 1.4 mm away the path misses the wall behind (-1.05 dB).
+    let moved = [[5.2514, 5.2504], [5.2486, 5.2496]];
+    assert_early_steady(32, [10.75, 5.25, 1.5], [5.25, 5.25], &moved, 0.5);
+}
+
+#[test]
 fn a_corner_reflection_past_a_jamb_reads_the_same_in_either_order() {
     // Apartment 17: from the source (9.25, 4.25) to the receiver (9.25, 0.25) a path meets
     // the floor and the wall x = 5.5 exactly at their corner, just past the wall's end at a

@@ -291,14 +291,31 @@ impl ImageTree {
         pts.clear();
         pts.push(receiver);
         let mut cur = receiver;
+        // Whether the previous reflection was on a wall (the receiver counts as one).
+        let mut prev_wall = true;
         for &m in chain {
             let im = &self.images[m as usize];
             let (t, u) = crossing(g, im, cur)?;
             // Outside its leg, or a wall point beyond an end with no edge to fade it by more
-            // than a footprint: path_energy rejects it, no footprint to give.
-            if !(-1e-9..1.0 - 1e-9).contains(&t) {
+            // than a footprint: path_energy rejects it, no footprint to give. Except a wall
+            // point next to a floor or ceiling point (either order) just outside its leg, by
+            // less than a footprint's width: moving an earlier point to a side of its split
+            // can bring it in (past a wall's top corner at the ceiling the two reflections'
+            // order switches with the side, each side's path has one order, and only the
+            // moved points' path_energy can tell). Two walls keep the strict test: a corner
+            // of two walls is the rank rule's and the half weights' of path_energy (relaxed
+            // there too, with the corner's halves taken back, it moved more pairs than it
+            // mended: 11 against 7 on scene seeds 24..40).
+            let wall = matches!(im.refl, Reflector::Wall(_));
+            if !(-1e-9..1.0 - 1e-9).contains(&t)
+                && (wall == prev_wall || {
+                    let reach = 2.0 * SPOT_HALF_WIDTH / dist3(cur, im.pos);
+                    !(-reach..1.0 - 1e-9 + reach).contains(&t)
+                })
+            {
                 return None;
             }
+            prev_wall = wall;
             if let Reflector::Wall(j) = im.refl {
                 let w = &g.panels[j as usize];
                 let over = SPOT_HALF_WIDTH / geom::dist(w.a, w.b);
@@ -404,6 +421,29 @@ impl ImageTree {
                     let dz = 1e-9;
                     if h[2] < w.z0 - dz || h[2] > w.z1 + dz {
                         return None;
+                    }
+                    // Two wall reflections at one point count only where the two walls make
+                    // a corner on the path's side: this wall's far end on the face of the
+                    // previous wall the path came from. A wall standing at the back of the
+                    // other (a T's stem behind its bar, a wall ending at the shared end of two
+                    // collinear ones) is not met there: a millimetre away the path misses it.
+                    if t.abs() <= 1e-9 && prev_rank < g.num_walls {
+                        let pw = &g.panels[prev_rank];
+                        let at = xy(cur);
+                        let before = pts
+                            .iter()
+                            .rev()
+                            .map(|x| xy(x.0))
+                            .find(|&q| geom::dist(q, at) > 1e-9);
+                        let far = if geom::dist(w.a, at) > geom::dist(w.b, at) {
+                            w.a
+                        } else {
+                            w.b
+                        };
+                        let side = |q: P2| geom::cross(geom::sub(pw.b, pw.a), geom::sub(q, pw.a));
+                        if before.is_some_and(|q| side(q) * side(far) <= 0.0) {
+                            return None;
+                        }
                     }
                     let du = 1e-9;
                     // The face the path meets (a convex corner diffracts for its open face).
