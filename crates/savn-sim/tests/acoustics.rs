@@ -1098,6 +1098,21 @@ fn two_reflections_at_one_point_need_a_corner_on_the_paths_side() {
 }
 
 #[test]
+fn a_diffracted_path_through_a_jamb_it_passes_straight_is_continuous() {
+    // Apartments 24 and 36: the receiver stands exactly on the line on from two jambs of the
+    // shortest diffracted path ((8, 6.5) and (9.5, 5) to (11.75, 2.75) on 24; (6.5, 4) and
+    // (4, 3.5) to (0.25, 2.75) on 36), so 1 mm away the path's last edge switches between
+    // the second jamb (grazed, a zero detour) and the first (passing the second on its lit
+    // side). The other edges' and the furniture's terms were taken per leg: over the part
+    // after the grazed jamb on one side, over the whole leg on the other (on 24 the jamb at
+    // (10.5, 5), 0.39 against 0.19 m of detour; on 36 a box on the way: -1.24 and -1.46 dB).
+    let moved = [[11.7486, 2.7499], [11.7514, 2.7501]];
+    assert_early_steady(24, [4.25, 5.25, 1.5], [11.75, 2.75], &moved, 0.5);
+    let moved = [[0.2511, 2.7493], [0.2489, 2.7507]];
+    assert_early_steady(36, [10.75, 9.25, 1.5], [0.25, 2.75], &moved, 0.5);
+}
+
+#[test]
 fn a_corner_reflection_past_a_jamb_reads_the_same_in_either_order() {
     // Apartment 17: from the source (9.25, 4.25) to the receiver (9.25, 0.25) a path meets
     // the floor and the wall x = 5.5 exactly at their corner, just past the wall's end at a

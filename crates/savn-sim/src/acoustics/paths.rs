@@ -956,15 +956,60 @@ impl Geometry {
                 (v, q, EdgeReach::new(v, q, LIT_MAX)),
             ]
         });
-        let part = |i: usize| parts.as_ref().map(|ps| (ps[i].0, ps[i].1, &ps[i].2));
-        let segments = [Some((p, q, &reach)), part(0), part(1)];
+        let mut segs = [(p, q, &reach); 3];
+        let mut n = 1;
+        if let Some(ps) = &parts {
+            segs[1] = (ps[0].0, ps[0].1, &ps[0].2);
+            segs[2] = (ps[1].0, ps[1].1, &ps[1].2);
+            n = 3;
+        }
+        let segments = &segs[..n];
+        self.lit_over(segments, |k| skip.contains(&k), gain);
+        if lintels {
+            // The segments' grown plan bounds together, a cheap first test per lintel.
+            let (mut lo, mut hi) = (reach.lo, reach.hi);
+            for &(_, _, r) in segments {
+                lo = [lo[0].min(r.lo[0]), lo[1].min(r.lo[1])];
+                hi = [hi[0].max(r.hi[0]), hi[1].max(r.hi[1])];
+            }
+            let base = self.apexes.len();
+            for j in self.num_walls..self.panels.len() {
+                let b = &self.bounds[j];
+                if b[0] > hi[0] || b[2] < lo[0] || b[1] > hi[1] || b[3] < lo[1] {
+                    continue;
+                }
+                if skip.contains(&(base + j - self.num_walls)) {
+                    continue;
+                }
+                let delta = segments
+                    .iter()
+                    .filter_map(|&(a, b, r)| self.lintel_edge(j, a, b, r).map(|x| x.0))
+                    .fold(f64::INFINITY, f64::min);
+                if delta < LIT_MAX {
+                    apply_edge(delta, false, gain);
+                }
+            }
+        }
+    }
+
+    /// The lit-side term of every wall edge (but those `skip` names) passed within
+    /// [`LIT_MAX`] by any of `segments`, each edge once, by its smallest detour over them,
+    /// multiplied into `gain`. A convex corner counts only when its diffraction point is in
+    /// sight of both ends of that segment.
+    #[inline]
+    fn lit_over(
+        &self,
+        segments: &[(P3, P3, &EdgeReach)],
+        skip: impl Fn(usize) -> bool,
+        gain: &mut [f64; NUM_BANDS],
+    ) {
         for k in 0..self.apexes.len() {
-            if skip.contains(&k) {
+            if skip(k) {
                 continue;
             }
             // The smallest detour over the segments, and that segment's ends.
             let mut near: Option<(f64, P3, P3, f64)> = None;
-            for &(a, b, r) in segments.iter().flatten() {
+            for &(a, b, r) in segments {
                 if !r.near(self.apexes[k]) {
                     continue;
                 }
@@ -984,32 +1029,6 @@ impl Geometry {
             }
             apply_edge(delta, false, gain);
         }
-        if lintels {
-            // The segments' grown plan bounds together, a cheap first test per lintel.
-            let (mut lo, mut hi) = (reach.lo, reach.hi);
-            for &(_, _, r) in segments.iter().flatten() {
-                lo = [lo[0].min(r.lo[0]), lo[1].min(r.lo[1])];
-                hi = [hi[0].max(r.hi[0]), hi[1].max(r.hi[1])];
-            }
-            let base = self.apexes.len();
-            for j in self.num_walls..self.panels.len() {
-                let b = &self.bounds[j];
-                if b[0] > hi[0] || b[2] < lo[0] || b[1] > hi[1] || b[3] < lo[1] {
-                    continue;
-                }
-                if skip.contains(&(base + j - self.num_walls)) {
-                    continue;
-                }
-                let delta = segments
-                    .iter()
-                    .flatten()
-                    .filter_map(|&(a, b, r)| self.lintel_edge(j, a, b, r).map(|x| x.0))
-                    .fold(f64::INFINITY, f64::min);
-                if delta < LIT_MAX {
-                    apply_edge(delta, false, gain);
-                }
-            }
-        }
     }
 
     /// The furniture's edge terms for the segment p-q, multiplied into `gain`: per box, when it
@@ -1026,48 +1045,54 @@ impl Geometry {
         // Only edges within the detour ellipsoid's semi-minor axis of the segment can be
         // passed within LIT_MAX (see `EdgeReach`); a box that cuts it is within that too.
         let near = EdgeReach::new(p, q, LIT_MAX);
-        let (len, low) = (near.len, p[2].min(q[2]));
         for b in &self.boxes {
-            if low > b.height + near.radius
-                || !near.overlaps(b.min, b.max)
-                || near.line_clear(b.min, b.max)
-            {
-                continue;
-            }
-            let crossing = footprint_crossing(b, p, q);
-            let cut = if low < b.height {
-                box_cut_in(b, p, q, crossing)
-            } else {
-                None
-            };
-            if let Some(cut) = cut {
-                let delta = box_detour(b, p, q, cut);
-                if !leg {
-                    apply_shadow(delta, gain);
-                } else if delta >= BOX_SHADOW_MAX {
-                    return false;
-                } else {
-                    apply_faded(delta, BOX_SHADOW_FADE, BOX_SHADOW_MAX, gain);
-                }
-            } else {
-                // Over the top: the rim where the segment crosses the footprint lowest; past
-                // the side: the vertical edges within reach.
-                let mut delta = match crossing {
-                    Some((t0, t1)) if t0.max(0.0) < t1.min(1.0) => {
-                        let rim = rim_point(b, p, q, (t0.max(0.0), t1.min(1.0)));
-                        dist3(p, rim) + dist3(rim, q) - len
-                    }
-                    _ => f64::INFINITY,
-                };
-                for c in geom::rect_corners(b.min, b.max) {
-                    if near.near(c) {
-                        delta = delta.min(vertical_edge_detour(p, q, c, b.height).0);
-                    }
-                }
-                apply_edge(delta, false, gain);
+            match self.box_edge(b, p, q, &near) {
+                Some((delta, true)) if !leg => apply_shadow(delta, gain),
+                Some((delta, true)) if delta >= BOX_SHADOW_MAX => return false,
+                Some((delta, true)) => apply_faded(delta, BOX_SHADOW_FADE, BOX_SHADOW_MAX, gain),
+                Some((delta, false)) => apply_edge(delta, false, gain),
+                None => {}
             }
         }
         true
+    }
+
+    /// What box `b` makes of the segment p-q (`near`: its reach for `LIT_MAX`): the detour and
+    /// whether the box cuts it (a shadow-side detour, else a lit-side one; [`Geometry::box_term`]),
+    /// None when it is out of the lit side's reach.
+    #[inline(always)]
+    fn box_edge(&self, b: &BoxObstacle, p: P3, q: P3, near: &EdgeReach) -> Option<(f64, bool)> {
+        let low = p[2].min(q[2]);
+        if low > b.height + near.radius
+            || !near.overlaps(b.min, b.max)
+            || near.line_clear(b.min, b.max)
+        {
+            return None;
+        }
+        let crossing = footprint_crossing(b, p, q);
+        let cut = if low < b.height {
+            box_cut_in(b, p, q, crossing)
+        } else {
+            None
+        };
+        if let Some(cut) = cut {
+            return Some((box_detour(b, p, q, cut), true));
+        }
+        // Over the top: the rim where the segment crosses the footprint lowest; past the side:
+        // the vertical edges within reach.
+        let mut delta = match crossing {
+            Some((t0, t1)) if t0.max(0.0) < t1.min(1.0) => {
+                let rim = rim_point(b, p, q, (t0.max(0.0), t1.min(1.0)));
+                dist3(p, rim) + dist3(rim, q) - near.len
+            }
+            _ => f64::INFINITY,
+        };
+        for c in geom::rect_corners(b.min, b.max) {
+            if near.near(c) {
+                delta = delta.min(vertical_edge_detour(p, q, c, b.height).0);
+            }
+        }
+        Some((delta, false))
     }
 
     /// One leg p-q of a reflected path: its edge attenuation multiplied into `gain`; false if
@@ -1872,22 +1897,63 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
         .max(MIN_DISTANCE);
     let air = air_gain(len);
     let mut gain: [f64; NUM_BANDS] = std::array::from_fn(|b| air[b] / len);
-    for delta in chain_detours(&pts) {
+    let rows = chain_rows(&pts);
+    let straight: Vec<f64> = rows.iter().map(|r| r[0]).collect();
+    for delta in chain_detours(&pts, &rows) {
         apply_shadow(delta, &mut gain);
     }
-    // Each leg also passes other edges on their lit side (a leg that grazes the next edge is
-    // at that edge's shadow boundary, where its level must meet the path bent around it).
-    let mut legs: Vec<(P3, usize)> = Vec::with_capacity(ids.len() + 2);
-    legs.push((s, usize::MAX));
-    legs.extend(
-        ids.iter()
-            .map(|&k| ([g.apexes[k][0], g.apexes[k][1], ep.z], k)),
-    );
-    legs.push((receiver, usize::MAX));
-    // (Over a box on the way, as the direct sound: furniture does not cut an edge route.)
-    for w in legs.windows(2) {
-        let (p, q) = (w[0].0, w[1].0);
-        g.lit_attenuation(p, q, [w[0].1, w[1].1], false, &mut gain);
+    // The legs pass other edges on their lit side (a leg that grazes the next edge is at that
+    // edge's shadow boundary, where its level must meet the path bent around it), each edge
+    // once, by its smallest detour over the legs. Through an edge the path passes straight a
+    // leg runs on, both ways, to where the neighbour leg's run ends (weighted by the
+    // straightness, as the arms are): a chain with an edge passed exactly straight and the
+    // chain without it (the best last edge switches between the two where the receiver
+    // crosses that edge's shadow boundary) then pass the other edges over the same segments,
+    // not over parts of them (1.2 and 1.5 dB in 1.4 mm on apartments 24 and 36, a jamb passed
+    // 0.19 m off the segment and 0.39 m off its part).
+    let n = pts.len();
+    let node = |i: usize| -> P3 {
+        match i {
+            0 => s,
+            _ if i == n - 1 => receiver,
+            _ => [pts[i][0], pts[i][1], ep.z],
+        }
+    };
+    let lerp = |p: P3, q: P3, w: f64| -> P3 { std::array::from_fn(|c| p[c] + w * (q[c] - p[c])) };
+    let (mut starts, mut ends) = (vec![s; n - 1], vec![receiver; n - 1]);
+    for i in 1..n - 1 {
+        starts[i] = lerp(node(i), starts[i - 1], straight[i]);
+    }
+    for i in (0..n - 2).rev() {
+        ends[i] = lerp(node(i + 1), ends[i + 1], straight[i + 1]);
+    }
+    let reach: Vec<EdgeReach> = (0..n - 1)
+        .map(|i| EdgeReach::new(starts[i], ends[i], LIT_MAX))
+        .collect();
+    let runs: Vec<(P3, P3, &EdgeReach)> = (0..n - 1)
+        .map(|i| (starts[i], ends[i], &reach[i]))
+        .collect();
+    // (The chain's own edges take their shadow terms above.)
+    g.lit_over(&runs, |k| ids.contains(&k), &mut gain);
+    // The furniture likewise, each box once, by its strongest term over the runs (a box
+    // cut by one, the unfaded shadow term over its top or round its side, as the direct
+    // sound takes: furniture does not cut an edge route).
+    for b in &g.boxes {
+        let mut term = [1.0_f64; NUM_BANDS];
+        for &(p, q, reach) in &runs {
+            let mut t = [1.0; NUM_BANDS];
+            match g.box_edge(b, p, q, reach) {
+                Some((delta, true)) => apply_shadow(delta, &mut t),
+                Some((delta, false)) => apply_edge(delta, false, &mut t),
+                None => continue,
+            }
+            for (m, v) in term.iter_mut().zip(t) {
+                *m = m.min(v);
+            }
+        }
+        for (v, m) in gain.iter_mut().zip(term) {
+            *v *= m;
+        }
     }
     let last = chain[chain.len() - 1];
     out.push(Arrival {
@@ -1906,20 +1972,12 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
 /// 0.68 at a 5 degree turn, 0.22 at 10 and 0.002 at 20.
 const STRAIGHT_POWER: i32 = 200;
 
-/// The Maekawa detour of each interior vertex of the plan path `pts` (source, edges,
-/// receiver). Each bend's detour is taken over a triangle of arms along its two legs: an arm
-/// is the leg to its neighbour plus, weighted by how straight the path runs through that
-/// neighbour, the neighbour's own arm onwards. Past a sharp bend that is the neighbour
-/// (Maekawa per edge over its neighbours on the path); through an edge passed straight it is
-/// the path onwards, so a chain with an edge it grazes (a zero detour there) and the chain
-/// without it (which passes that edge on its lit side) give the other bends the same detours:
-/// the best chain switches between the two where the receiver crosses that edge's shadow
-/// boundary (2.5 dB in 1.2 mm, when only the neighbours counted).
-fn chain_detours(pts: &[P2]) -> impl Iterator<Item = f64> + '_ {
+/// Per vertex of the plan path `pts`: how straight the path runs through it (the end points
+/// 0), its arm back towards the source and its arm on to the receiver ([`chain_detours`]; one
+/// allocation, each weight computed once).
+fn chain_rows(pts: &[P2]) -> Vec<[f64; 3]> {
     let n = pts.len();
     let leg = |i: usize| geom::dist(pts[i], pts[i + 1]);
-    // Per vertex: how straight the path runs through it, its arm back towards the source and
-    // its arm on to the receiver (one allocation, each weight computed once).
     let mut rows = vec![[0.0; 3]; n];
     for (i, row) in rows
         .iter_mut()
@@ -1942,6 +2000,20 @@ fn chain_detours(pts: &[P2]) -> impl Iterator<Item = f64> + '_ {
     for i in (0..n.saturating_sub(1)).rev() {
         rows[i][2] = leg(i) + rows[i + 1][0] * rows[i + 1][2];
     }
+    rows
+}
+
+/// The Maekawa detour of each interior vertex of the plan path `pts` (source, edges,
+/// receiver). Each bend's detour is taken over a triangle of arms along its two legs: an arm
+/// is the leg to its neighbour plus, weighted by how straight the path runs through that
+/// neighbour, the neighbour's own arm onwards. Past a sharp bend that is the neighbour
+/// (Maekawa per edge over its neighbours on the path); through an edge passed straight it is
+/// the path onwards, so a chain with an edge it grazes (a zero detour there) and the chain
+/// without it (which passes that edge on its lit side) give the other bends the same detours:
+/// the best chain switches between the two where the receiver crosses that edge's shadow
+/// boundary (2.5 dB in 1.2 mm, when only the neighbours counted). `rows`: [`chain_rows`].
+fn chain_detours<'a>(pts: &'a [P2], rows: &'a [[f64; 3]]) -> impl Iterator<Item = f64> + 'a {
+    let n = pts.len();
     (1..n.saturating_sub(1)).map(move |i| {
         let v = pts[i];
         let end = |to: P2, arm: f64| {
@@ -1991,7 +2063,7 @@ mod tests {
         // Two right-angle bends: each bend's detour over its neighbours, to 1e-6 m (the
         // weight of a quarter turn is 0.5^200).
         let sharp = [[0.0, 0.0], [2.0, 0.0], [2.0, 3.0], [5.0, 3.0]];
-        let d: Vec<f64> = chain_detours(&sharp).collect();
+        let d: Vec<f64> = chain_detours(&sharp, &chain_rows(&sharp)).collect();
         for (i, w) in sharp.windows(3).enumerate() {
             assert!(
                 (d[i] - neighbours(w)).abs() < 1e-6,
@@ -2005,8 +2077,8 @@ mod tests {
         let with = [[0.25, 0.25], [2.5, 2.5], [4.0, 2.2], [11.25, 0.75]];
         let without = [with[0], with[1], with[3]];
         let (a, b): (Vec<f64>, Vec<f64>) = (
-            chain_detours(&with).collect(),
-            chain_detours(&without).collect(),
+            chain_detours(&with, &chain_rows(&with)).collect(),
+            chain_detours(&without, &chain_rows(&without)).collect(),
         );
         assert!(a[1].abs() < 1e-12, "straight edge's detour {}", a[1]);
         assert!(
