@@ -1009,9 +1009,11 @@ fn transmission_through_a_short_wall_ending_on_the_line_is_continuous() {
 }
 
 /// Asserts that the early energy at each of `moved` is within `tol_db` of that at `rcv` (ear
-/// height), from `src`, in generated apartment `seed` (the shifted-pair test's scenes).
+/// height), from `src`, in generated scene `seed` of the shifted-pair test's kinds (a hotel
+/// where `seed % 4 == 3`, else an apartment).
 fn assert_early_steady(seed: u64, src: [f64; 3], rcv: [f64; 2], moved: &[[f64; 2]], tol_db: f64) {
-    let scene = generate(LayoutKind::Apartment, seed, "shift").unwrap();
+    let kind = [LayoutKind::Apartment, LayoutKind::Hotel][(seed % 4 == 3) as usize];
+    let scene = generate(kind, seed, "shift").unwrap();
     let cfg = AudioConfig {
         rays: 0,
         ..AudioConfig::default()
@@ -1110,6 +1112,17 @@ fn a_diffracted_path_through_a_jamb_it_passes_straight_is_continuous() {
     assert_early_steady(24, [4.25, 5.25, 1.5], [11.75, 2.75], &moved, 0.5);
     let moved = [[0.2511, 2.7493], [0.2489, 2.7507]];
     assert_early_steady(36, [10.75, 9.25, 1.5], [0.25, 2.75], &moved, 0.5);
+}
+
+#[test]
+fn a_leg_does_not_bend_round_an_end_of_the_wall_it_reflects_on() {
+    // Hotel 35: from the source (0.75, 3.25) the receiver (1.25, 1.25) had a path off
+    // the wall y = 0, the foot of x = 4 and the short wall y = 4, x 1.5-2, whose leg into the
+    // last bent round the corner at that wall's own far end (2, 4), its part from there to
+    // the reflection point running along the wall's face: rounding let it through 0.9 mm
+    // from the node and not at it (+1.26 dB, a third of the pair's early energy).
+    let moved = [[1.2486, 1.2511], [1.2514, 1.2489]];
+    assert_early_steady(35, [0.75, 3.25, 1.5], [1.25, 1.25], &moved, 0.5);
 }
 
 #[test]

@@ -385,7 +385,8 @@ impl ImageTree {
         let mut gain = [1.0f64; NUM_BANDS];
         let mut weight = 1.0;
         let mut prev_rank = usize::MAX;
-        // The edges whose reflection boundaries the previous / current reflection accounts for.
+        // The edges at the ends of the previous / current reflection's wall: their reflection
+        // boundaries that reflection accounts for, and no leg at it bends round them.
         let mut prev_edges = [usize::MAX; 2];
         for (step, &m) in chain.iter().enumerate() {
             let im = &self.images[m as usize];
@@ -450,6 +451,14 @@ impl ImageTree {
                     let face = face_of(w, xy(cur));
                     for (end, apex) in g.wall_apex[j as usize].iter().enumerate() {
                         let beyond = if end == 0 { u < -du } else { u > 1.0 + du };
+                        // Neither leg at the point bends round an edge at either end of its
+                        // own wall, whichever face or height: the part from that edge to the
+                        // point would run along the wall's line (grazing, met or missed by
+                        // rounding: apartment 35's W22-W4-W12, a leg bent round the corner at
+                        // the far end of the wall it reflects on, appeared 1 mm from its node).
+                        if let Some((e, _)) = *apex {
+                            hit_edges[end] = e;
+                        }
                         match *apex {
                             // A jamb, a free end or a convex corner (on its open face) at
                             // either end: the reflection fades across its boundary (lit side
@@ -460,7 +469,6 @@ impl ImageTree {
                             Some((e, side))
                                 if h[2] <= g.apex_top[e] && (side == 0 || side == face) =>
                             {
-                                hit_edges[end] = e;
                                 let (delta, _) = g.edge_detour(origin, im.pos, e);
                                 if beyond && delta >= LEG_SHADOW_MAX {
                                     return None;
