@@ -1909,8 +1909,8 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
     // straightness, as the arms are): a chain with an edge passed exactly straight and the
     // chain without it (the best last edge switches between the two where the receiver
     // crosses that edge's shadow boundary) then pass the other edges over the same segments,
-    // not over parts of them (1.2 and 1.5 dB in 1.4 mm on apartments 24 and 36, a jamb passed
-    // 0.19 m off the segment and 0.39 m off its part).
+    // not over parts of them (-1.24 and -1.46 dB in 1.4 mm on apartments 24 and 36: a jamb
+    // at a detour of 0.19 m over the segment and 0.39 m over its part; a box).
     let n = pts.len();
     let node = |i: usize| -> P3 {
         match i {
