@@ -802,33 +802,13 @@ fn door_scene(split: bool) -> Scene {
 
 #[test]
 fn a_path_is_cut_at_a_junction_only_where_panels_leave_it_on_both_sides_of_its_legs() {
-    // Two 4 x 4 m rooms split by a wall at x = 4, and a 1 m stem from (4, 2) into the east one:
-    // at v = (4, 2) panels leave towards north, south (the divider) and east (the stem).
-    let h = 2.8;
-    let walls = vec![
-        wall([0.0, 0.0], [8.0, 0.0], h, "plaster"),
-        wall([8.0, 0.0], [8.0, 4.0], h, "plaster"),
-        wall([8.0, 4.0], [0.0, 4.0], h, "plaster"),
-        wall([0.0, 4.0], [0.0, 0.0], h, "plaster"),
-        wall([4.0, 0.0], [4.0, 4.0], h, "plaster"),
-        wall([4.0, 2.0], [5.0, 2.0], h, "plaster"),
-    ];
-    let rooms = vec![
-        room("a", [0.0, 0.0], [4.0, 4.0]),
-        room("b", [4.0, 0.0], [8.0, 4.0]),
-    ];
-    let scene = Scene::new(
-        "t",
-        "custom",
-        h,
-        "ceiling_plaster",
-        walls,
-        vec![],
-        vec![],
-        rooms,
-        vec![],
-    )
-    .unwrap();
+    // The closed divider's two rooms (a wall at x = 4) and a 1 m stem from (4, 2) into the
+    // east one: at v = (4, 2) panels leave towards north, south (the divider) and east (the
+    // stem).
+    let mut scene = closed_divider(false);
+    let h = scene.ceiling_height;
+    scene.walls.push(wall([4.0, 2.0], [5.0, 2.0], h, "plaster"));
+    let scene = rebuilt("stem", scene);
     let g = Geometry::new(&scene);
     let v = [4.0, 2.0, 1.5];
     let at = |x: f64, y: f64| [x, y, 1.5];
@@ -845,11 +825,11 @@ fn a_path_is_cut_at_a_junction_only_where_panels_leave_it_on_both_sides_of_its_l
     // neither arc (1e-10 rad below the stem's line, the path stays free).
     assert!(!g.vertex_blocked(at(6.0, 3.0), v, at(7.0, 2.0 - 3e-10)));
     // Away from any panel nothing is cut.
-    assert!(!g.vertex_blocked(at(2.0, 3.0), at(3.0, 2.0,), at(6.0, 3.0)));
+    assert!(!g.vertex_blocked(at(2.0, 3.0), at(3.0, 2.0), at(6.0, 3.0)));
 }
 
-/// `scene` (a `door_scene` with fields changed) built again under `name`, so that its
-/// materials resolve anew.
+/// `scene` (one of these tests' scenes with fields changed) built again under `name`, so
+/// that its materials resolve anew.
 fn rebuilt(name: &str, scene: Scene) -> Scene {
     Scene::new(
         name,

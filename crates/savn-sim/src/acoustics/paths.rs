@@ -1898,7 +1898,6 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
     let air = air_gain(len);
     let mut gain: [f64; NUM_BANDS] = std::array::from_fn(|b| air[b] / len);
     let rows = chain_rows(&pts);
-    let straight: Vec<f64> = rows.iter().map(|r| r[0]).collect();
     for delta in chain_detours(&pts, &rows) {
         apply_shadow(delta, &mut gain);
     }
@@ -1922,10 +1921,10 @@ pub fn direct_arrivals(g: &Geometry, ep: &EdgePaths, receiver: P3, out: &mut Vec
     let lerp = |p: P3, q: P3, w: f64| -> P3 { std::array::from_fn(|c| p[c] + w * (q[c] - p[c])) };
     let (mut starts, mut ends) = (vec![s; n - 1], vec![receiver; n - 1]);
     for i in 1..n - 1 {
-        starts[i] = lerp(node(i), starts[i - 1], straight[i]);
+        starts[i] = lerp(node(i), starts[i - 1], rows[i][0]);
     }
     for i in (0..n - 2).rev() {
-        ends[i] = lerp(node(i + 1), ends[i + 1], straight[i + 1]);
+        ends[i] = lerp(node(i + 1), ends[i + 1], rows[i + 1][0]);
     }
     let reach: Vec<EdgeReach> = (0..n - 1)
         .map(|i| EdgeReach::new(starts[i], ends[i], LIT_MAX))
