@@ -1080,6 +1080,31 @@ fn two_reflections_at_one_point_need_a_corner_on_the_paths_side() {
 }
 
 #[test]
+fn a_corner_reflection_exactly_at_the_corner_meets_both_sides() {
+    // Apartment 33: from the source (6.25, 3.75) the receiver (3.75, 2.25) hears the room
+    // corner (0, 0) of the walls x = 0 and y = 0 exactly at it: its two reflections at one
+    // point. On either side one order of the pair is valid, faded to half at the corner by
+    // the footprint of its wall's end; at the corner both walls' ends halved it, a quarter
+    // (the pair +1.18 dB 1.2 mm away).
+    let moved = [[3.7511, 2.2494], [3.7489, 2.2506]];
+    assert_early_steady(33, [6.25, 3.75, 1.5], [3.75, 2.25], &moved, 0.5);
+}
+
+#[test]
+fn two_reflections_at_one_point_need_the_corner_to_open_towards_the_path() {
+    // Apartment 34: from the source (9.25, 8.75) the receiver (5.75, 8.75) had a path off
+    // x = 7.5 that met (5, 4) exactly, where the stem x = 5, y 0-4 ends below the collinear
+    // walls y = 4, x 4.5-5 and 5-5.5, and reflected there off the stem and then y = 4 (x
+    // 5-5.5): the stem runs from the point on the side of the path's wall (east), but the
+    // corner they make opens south, away from the path, which comes from the north. Only at
+    // the node (-0.57 dB 1.2 mm away; -1.26 dB with the corner halved once). Left: 0.3 dB
+    // between the node's two sides (the corner of x = 3 and y = 4, x 3-3.5, heard on one
+    // side only; not traced).
+    let moved = [[5.7488, 8.7502], [5.7512, 8.7498]];
+    assert_early_steady(34, [9.25, 8.75, 1.5], [5.75, 8.75], &moved, 0.5);
+}
+
+#[test]
 fn a_diffracted_path_through_a_jamb_it_passes_straight_is_continuous() {
     // Apartments 24 and 36: the receiver stands exactly on the line on from two jambs of the
     // shortest diffracted path ((8, 6.5) and (9.5, 5) to (11.75, 2.75) on 24; (6.5, 4) and

@@ -18,7 +18,7 @@ use crate::scene::geom::{self, P2};
 use crate::scene::NUM_BANDS;
 
 use super::paths::{
-    air_gain, apply_edge, dist3, face_of, sub3, unit, xy, Arrival, Geometry, LegWalls,
+    air_gain, apply_edge, dist3, face_of, sub3, unit, xy, Arrival, Geometry, LegWalls, Panel,
     JUNCTION_NUDGE, LEG_SHADOW_MAX, ON_PANEL_EPS, P3, SPOT_HALF_WIDTH,
 };
 
@@ -388,6 +388,8 @@ impl ImageTree {
         // The edges at the ends of the previous / current reflection's wall: their reflection
         // boundaries that reflection accounts for, and no leg at it bends round them.
         let mut prev_edges = [usize::MAX; 2];
+        // Whether the previous reflection was a wall's, halved at its end.
+        let mut prev_halved = false;
         for (step, &m) in chain.iter().enumerate() {
             let im = &self.images[m as usize];
             // Two reflections at one point (the path meets a floor-wall or wall-wall corner
@@ -405,6 +407,7 @@ impl ImageTree {
                 None => h,
             };
             let mut hit_edges = [usize::MAX; 2];
+            let mut halved = false;
             let (hit, refl) = match im.refl {
                 Reflector::Wall(j) => {
                     let w = &g.panels[j as usize];
@@ -424,10 +427,13 @@ impl ImageTree {
                         return None;
                     }
                     // Two wall reflections at one point count only where the two walls make
-                    // a corner on the path's side: this wall's far end on the face of the
-                    // previous wall the path came from. A wall standing at the back of the
-                    // other (a T's stem behind its bar, a wall ending at the shared end of two
-                    // collinear ones) is not met there: a millimetre away the path misses it.
+                    // a corner on the path's side: each wall runs on from the point on the
+                    // side of the other's line the path comes from. A wall standing at the
+                    // back of the other (a T's stem behind its bar, a wall ending at the shared
+                    // end of two collinear ones) is not met there, nor are two walls whose
+                    // corner opens away from the path (a T's bar and stem met from the bar's
+                    // other face, apartment 34's W6-W2-W14): a millimetre away the path misses
+                    // one of them.
                     if t.abs() <= 1e-9 && prev_rank < g.num_walls {
                         let pw = &g.panels[prev_rank];
                         let at = xy(cur);
@@ -436,13 +442,17 @@ impl ImageTree {
                             .rev()
                             .map(|x| xy(x.0))
                             .find(|&q| geom::dist(q, at) > 1e-9);
-                        let far = if geom::dist(w.a, at) > geom::dist(w.b, at) {
-                            w.a
-                        } else {
-                            w.b
+                        // Whether wall `x` runs from the point to the side of `line` where q is.
+                        let runs_to = |x: &Panel, line: &Panel, q: P2| {
+                            let d = geom::sub(line.b, line.a);
+                            let side = |p: P2| geom::cross(d, geom::sub(p, line.a)) / geom::norm(d);
+                            let sq = side(q);
+                            [x.a, x.b].into_iter().any(|e| {
+                                let se = side(e);
+                                se.abs() > 1e-9 && se * sq > 0.0
+                            })
                         };
-                        let side = |q: P2| geom::cross(geom::sub(pw.b, pw.a), geom::sub(q, pw.a));
-                        if before.is_some_and(|q| side(q) * side(far) <= 0.0) {
+                        if before.is_some_and(|q| !runs_to(w, pw, q) || !runs_to(pw, w, q)) {
                             return None;
                         }
                     }
@@ -482,9 +492,18 @@ impl ImageTree {
                                 // Exactly at the end: half of it reflects (the other half on
                                 // a collinear neighbour, or nowhere past a corner); a moved
                                 // point stands for one side.
+                                // A corner's two reflections at one point, each at its wall's
+                                // end, are halved once: on either side of the corner one order
+                                // of the pair is valid, faded to half at the corner by its
+                                // footprint (`spot_split`), and the corner meets that level
+                                // (halved twice, apartment 33's pair read +1.18 dB 1 mm away;
+                                // not halved, -1.57 dB).
                                 let at_end = if end == 0 { u.abs() } else { (u - 1.0).abs() };
                                 if moved.is_none() && at_end <= du {
-                                    weight *= 0.5;
+                                    if !(t.abs() <= 1e-9 && prev_halved) {
+                                        weight *= 0.5;
+                                    }
+                                    halved = true;
                                 }
                             }
                         }
@@ -524,6 +543,7 @@ impl ImageTree {
             cur = hit;
             prev_rank = rank;
             prev_edges = hit_edges;
+            prev_halved = halved;
             if fresh {
                 pts.push((hit, step, leg));
             }
