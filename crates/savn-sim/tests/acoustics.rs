@@ -1105,6 +1105,30 @@ fn two_reflections_at_one_point_need_the_corner_to_open_towards_the_path() {
 }
 
 #[test]
+fn a_leg_grazing_a_jamb_keeps_the_corner_beyond_it() {
+    // Hotel 55: from the source (6.25, 7.25) the receiver (2.75, 1.75) hears the wall y = 0,
+    // its leg to the source grazing the jamb (4, 1.5) and the convex corner (5, 4) beyond it.
+    // The corner's lit term counted only with its diffraction point in sight of the leg's
+    // ends, and the sight line from the wall point swept across the grazed jamb: 1.8 mm from
+    // the node the corner's 5 dB went (the pair's early energy +1.79 dB).
+    let moved = [[2.7480, 1.7501], [2.7520, 1.7499]];
+    assert_early_steady(55, [6.25, 7.25, 1.5], [2.75, 1.75], &moved, 0.5);
+}
+
+#[test]
+fn a_leg_cut_by_a_hair_by_two_edges_bends_round_both() {
+    // Apartment 54: from the source (8.75, 3.75) the receiver (1.75, 3.25) hears the ceiling
+    // and the wall y = 0, the leg from the ceiling point to the source passing exactly
+    // under the lintel of the door at x = 7 (2.1 m) and through the jamb (8, 3). On one side
+    // it passes both at their boundary (5 dB each); on the other, cut by both, it bent round
+    // the jamb (7, 1.5) in sight 5 cm of detour away and took both grazed edges' 5 dB on top
+    // (the pair's early energy +3.23 dB in 1.5 mm). Now it bends under the lintel and round
+    // the jamb beyond.
+    let moved = [[1.7495, 3.2514], [1.7505, 3.2486]];
+    assert_early_steady(54, [8.75, 3.75, 1.5], [1.75, 3.25], &moved, 0.5);
+}
+
+#[test]
 fn a_diffracted_path_through_a_jamb_it_passes_straight_is_continuous() {
     // Apartments 24 and 36: the receiver stands exactly on the line on from two jambs of the
     // shortest diffracted path ((8, 6.5) and (9.5, 5) to (11.75, 2.75) on 24; (6.5, 4) and

@@ -117,9 +117,9 @@ pub struct Geometry {
     pub apex_top: Vec<f64>,
     /// For a diffraction point k that is a convex corner (two walls meeting at an angle, seen
     /// from the side where the open angle exceeds a half turn) rather than a jamb or a free end,
-    /// the unit bisector of its open angle: a corner diffracts only the paths that pass it on
-    /// its open side.
-    pub corner_open: Vec<Option<P2>>,
+    /// the unit bisector of its open angle and the cosine of half that angle: a corner
+    /// diffracts only the paths that pass it on its open side.
+    pub corner_open: Vec<Option<(P2, f64)>>,
     /// Per wall, the diffraction edge at its end `a` and at its end `b`, if that end is one (a
     /// jamb, a free end, a convex corner), and the face it diffracts for: 0 both (a jamb or a
     /// free end), otherwise the sign of `cross(b - a, p - a)` of the points `p` on the corner's
@@ -254,8 +254,8 @@ impl Geometry {
             .enumerate()
             .map(|(i, r)| (r.min, r.max, scene.room_floor_material_index(i)))
             .collect();
-        let mut corner_open: Vec<Option<P2>> = vec![None; apexes.len()];
-        for (p, mid, top) in convex_corners(scene) {
+        let mut corner_open: Vec<Option<(P2, f64)>> = vec![None; apexes.len()];
+        for (p, mid, half, top) in convex_corners(scene) {
             let at = geom::add(p, geom::scale(mid, EDGE_INSET));
             // A corner seen only from outside the scene (the shell's) diffracts nothing.
             if !rooms
@@ -267,7 +267,7 @@ impl Geometry {
             edges.push(at);
             apexes.push(p);
             apex_top.push(top);
-            corner_open.push(Some(mid));
+            corner_open.push(Some((mid, half.cos())));
         }
         let wall_apex: Vec<[Option<(usize, i8)>; 2]> = scene
             .walls
@@ -275,7 +275,7 @@ impl Geometry {
             .map(|w| {
                 [w.a, w.b].map(|end| {
                     let k = apexes.iter().position(|&e| near(e, end))?;
-                    let Some(mid) = corner_open[k] else {
+                    let Some((mid, _)) = corner_open[k] else {
                         return Some((k, 0));
                     };
                     let side = geom::cross(geom::sub(w.b, w.a), mid);
@@ -813,15 +813,35 @@ impl Geometry {
             v: cands[i].2,
             second: None,
         });
-        // A double bend takes at least the boundary's 5 dB twice: never better than a single
-        // bend below `double_cut`.
-        if best.is_some_and(|b| b.delta <= double_cut()) {
+        // Bends are ranked with the lit-side terms the leg then takes from the candidates it
+        // does not bend round (`lit_rank`, over the straight leg): a leg cut by a hair by two
+        // edges (a lintel's bottom and a jamb beyond it, apartment 54) bends under the one and
+        // round the other at 5 dB each, as the free leg beside it passes both, rather than
+        // round a third edge in sight 5 cm away and past both grazed edges' 5 dB on top (the
+        // pair's early energy +3.23 dB in 1.5 mm). The common factor of every candidate's
+        // term cancels: a single bend's rank over its own edge's lit term, a double one's over
+        // both. A double bend's second costs at least the boundary's 5 dB against the lit
+        // term of the nearest other candidate, the most it can spare.
+        // Only the candidates before the first in sight may give a double bend.
+        if first == Some(0) {
             return best;
         }
-        let mut best_rank = best.map_or(0.0, |b| bend_rank(b.delta, None));
-        for &(delta, k, v, at, hp, hq) in &cands[..first.unwrap_or(cands.len())] {
-            if bend_rank(delta, None) * AT_BOUNDARY <= best_rank {
-                break;
+        let lit_min = cands.first().map_or(1.0, |c| lit_rank(c.0));
+        let single = |d: f64| bend_rank(d, None) / lit_rank(d);
+        let mut best_rank = best.map_or(0.0, |b| single(b.delta));
+        if cands
+            .first()
+            .is_none_or(|c| single(c.0) * AT_BOUNDARY / lit_min <= best_rank)
+        {
+            return best;
+        }
+        for (i, &(delta, k, v, at, hp, hq)) in
+            cands[..first.unwrap_or(cands.len())].iter().enumerate()
+        {
+            let other = cands[usize::from(i == 0)..].first().filter(|c| c.1 != k);
+            let spare = other.map_or(1.0, |c| lit_rank(c.0));
+            if single(delta) * AT_BOUNDARY / spare <= best_rank {
+                continue;
             }
             // Not in sight of both: where p's side does not hide it, q's does.
             let hp = hp.unwrap_or_else(|| behind_p(at));
@@ -835,7 +855,11 @@ impl Geometry {
             let Some((k2, d2)) = second else {
                 continue;
             };
-            let rank = bend_rank(delta, Some(d2));
+            let d_k2 = cands
+                .iter()
+                .find(|c| c.1 == k2)
+                .map_or(f64::INFINITY, |c| c.0);
+            let rank = bend_rank(delta, Some(d2)) / (lit_rank(delta) * lit_rank(d_k2));
             if rank > best_rank {
                 best_rank = rank;
                 best = Some(Bend {
@@ -928,9 +952,9 @@ impl Geometry {
 
     /// The lit-side terms of every wall edge the segment p-q passes within [`LIT_MAX`]
     /// (farther ones attenuate nothing), multiplied into `gain`, leaving out the edges in
-    /// `skip`. A convex corner counts only when the segment passes it on its open side, its
-    /// diffraction point in sight of both ends (a segment inside the corner's room, on the
-    /// walls' closed side, passes no edge there). Every edge, not only the nearest: a line
+    /// `skip`. A convex corner counts only when the segment passes it on its open side
+    /// ([`Geometry::corner_side`]: a segment inside the corner's room, on the walls' closed side,
+    /// passes no edge there). Every edge, not only the nearest: a line
     /// through the jambs of two doors in a row meets, at one jamb's shadow boundary, the path
     /// bent around that jamb, which passes the other jamb on its lit side. With `lintels`
     /// (reflection legs) the lintels' bottom edges too: a leg through an opening just below
@@ -994,8 +1018,8 @@ impl Geometry {
 
     /// The lit-side term of every wall edge (but those `skip` names) passed within
     /// [`LIT_MAX`] by any of `segments`, each edge once, by its smallest detour over them,
-    /// multiplied into `gain`. A convex corner counts only when its diffraction point is in
-    /// sight of both ends of that segment.
+    /// multiplied into `gain`. A convex corner counts only when that segment passes it on its
+    /// open side ([`Geometry::corner_side`]).
     #[inline]
     fn lit_over(
         &self,
@@ -1021,14 +1045,47 @@ impl Geometry {
             let Some((delta, a, b, z)) = near else {
                 continue;
             };
-            let at = [self.edges[k][0], self.edges[k][1], z];
-            if self.corner_open[k].is_some()
-                && (self.panel_blocks(a, at) || self.panel_blocks(at, b))
-            {
+            let Some(shadow) = self.corner_side(k, a, b, z) else {
                 continue;
-            }
-            apply_edge(delta, false, gain);
+            };
+            apply_edge(delta, shadow, gain);
         }
+    }
+
+    /// How the segment a-b passes edge k: on a side it diffracts for (`Some(false)`, any side
+    /// of a jamb or a free end; a convex corner's open side), cutting through a convex corner
+    /// (`Some(true)`: its shadow side, the segment's ends on the open side and its point
+    /// nearest the corner inside the walls' closed angle, which a diffracted path's last leg
+    /// may do by a hair, its visibility judged from the inset diffraction points), or not at
+    /// all (None: inside the corner's room, or the corner's diffraction point out of sight of
+    /// the segment's nearest point, at height `z`). Judged at the corner, not from the
+    /// segment's ends: sight lines from the ends sweep across every other edge the segment
+    /// grazes (hotel 55: a leg grazing a jamb at (4, 1.5) and the corner (5, 4) beyond it lost
+    /// the corner's 5 dB 0.2 mm from where it had it, the pair's early energy +1.79 dB in
+    /// 2 mm).
+    fn corner_side(&self, k: usize, a: P3, b: P3, z: f64) -> Option<bool> {
+        let Some((mid, cos_half)) = self.corner_open[k] else {
+            return Some(false);
+        };
+        let c = self.apexes[k];
+        let open = |p: P2| {
+            let off = geom::sub(p, c);
+            let r = geom::norm(off);
+            r <= 1e-9 || geom::dot(off, mid) >= (cos_half - 1e-9) * r
+        };
+        let (a2, d) = (xy(a), geom::sub(xy(b), xy(a)));
+        let dd = geom::dot(d, d);
+        let t = if dd > 0.0 {
+            (geom::dot(geom::sub(c, a2), d) / dd).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let n = geom::add(a2, geom::scale(d, t));
+        if !open(n) {
+            return (open(a2) && open(xy(b))).then_some(true);
+        }
+        let at = [self.edges[k][0], self.edges[k][1], z];
+        (!self.panel_blocks([n[0], n[1], z], at)).then_some(false)
     }
 
     /// The furniture's edge terms for the segment p-q, multiplied into `gain`: per box, when it
@@ -1200,24 +1257,13 @@ fn bend_rank(d1: f64, d2: Option<f64>) -> f64 {
 /// The band [`bend_rank`] ranks by.
 const RANK_HZ: f64 = 1000.0;
 
-/// The detour of a single bend as weak as the strongest double one, `bend_rank(d, None) =
-/// AT_BOUNDARY^2` (both of its bends at their boundary): a single bend below it is never
-/// bettered by a double one.
-fn double_cut() -> f64 {
-    static CUT: std::sync::OnceLock<f64> = std::sync::OnceLock::new();
-    *CUT.get_or_init(|| {
-        let target = AT_BOUNDARY * AT_BOUNDARY;
-        let (mut lo, mut hi) = (0.0, LEG_SHADOW_MAX);
-        for _ in 0..60 {
-            let mid = 0.5 * (lo + hi);
-            if bend_rank(mid, None) > target {
-                lo = mid;
-            } else {
-                hi = mid;
-            }
-        }
-        lo
-    })
+/// The lit-side term at [`RANK_HZ`] of an edge a leg passes at detour `d` ([`apply_edge`]'s).
+fn lit_rank(d: f64) -> f64 {
+    if d < LIT_MAX {
+        edge_gain(d, false, RANK_HZ).min(1.0)
+    } else {
+        1.0
+    }
 }
 
 /// Multiplies the shadow-side terms of a bent leg's detours `d1` (and `d2`) into `gain`,
@@ -1592,9 +1638,10 @@ fn wall_splits(scene: &Scene) -> Vec<Vec<WallSplit>> {
 
 /// The convex corners of a scene's walls: wall end points where walls meet (no opening edge
 /// there) and the largest angle between the walls leaving the point exceeds a half turn. Per
-/// corner: the point, the unit bisector of that open angle, and the lowest height of the walls
-/// there. Free ends (one wall) are left out: they are diffraction edges of their own.
-fn convex_corners(scene: &Scene) -> Vec<(P2, P2, f64)> {
+/// corner: the point, the unit bisector of that open angle, half the angle, and the lowest
+/// height of the walls there. Free ends (one wall) are left out: they are diffraction edges
+/// of their own.
+fn convex_corners(scene: &Scene) -> Vec<(P2, P2, f64, f64)> {
     use std::f64::consts::{PI, TAU};
     let near = |p: P2, q: P2| geom::dist(p, q) < 1e-3;
     let mut points: Vec<P2> = Vec::new();
@@ -1642,7 +1689,7 @@ fn convex_corners(scene: &Scene) -> Vec<(P2, P2, f64)> {
             .fold((0.0, 0.0), |b, g| if g.0 > b.0 { g } else { b });
         if gap > PI + 1e-6 {
             let mid = lo + 0.5 * gap;
-            out.push((p, [mid.cos(), mid.sin()], top));
+            out.push((p, [mid.cos(), mid.sin()], 0.5 * gap, top));
         }
     }
     out
