@@ -43,6 +43,7 @@ fn per_path(sa: &SceneAcoustics, tr: &SourceTrace, r: [f64; 3]) -> Vec<(String, 
                 pos: tr.tree.images[m].pos,
                 refl: tr.tree.images[m].refl,
                 parent: if i == 0 { u32::MAX } else { i as u32 - 1 },
+                silent: tr.tree.images[m].silent,
             })
             .collect();
         let name: Vec<String> = images

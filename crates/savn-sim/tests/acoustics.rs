@@ -1129,6 +1129,17 @@ fn a_leg_cut_by_a_hair_by_two_edges_bends_round_both() {
 }
 
 #[test]
+fn a_corner_reached_by_bent_legs_keeps_both_orders() {
+    // Apartment 69: from the source (9.25, 2.25) the receiver (3.25, 3.75) hears the wall
+    // y = 0 and then the room corner (0, 7) of y = 7 and x = 0, both legs bent round jambs.
+    // No straight line joins y = 0's and x = 0's sample points, so the pruning left out
+    // every chain from y = 0 to x = 0, and with it the corner's second order: past the
+    // corner's diagonal the path was lost (the pair's early energy -18.7 dB in 1.3 mm).
+    let moved = [[3.2510, 3.7509], [3.2490, 3.7491]];
+    assert_early_steady(69, [9.25, 2.25, 1.5], [3.25, 3.75], &moved, 0.5);
+}
+
+#[test]
 fn a_diffracted_path_through_a_jamb_it_passes_straight_is_continuous() {
     // Apartments 24 and 36: the receiver stands exactly on the line on from two jambs of the
     // shortest diffracted path ((8, 6.5) and (9.5, 5) to (11.75, 2.75) on 24; (6.5, 4) and

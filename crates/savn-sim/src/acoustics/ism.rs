@@ -42,6 +42,9 @@ pub struct Image {
     pub refl: Reflector,
     /// Parent image index (u32::MAX = the source itself).
     pub parent: u32,
+    /// Taken only for a corner (its wall out of the pruning's sight from the chain's last
+    /// one): no arrival of its own, only its chain on to the wall at that corner.
+    pub silent: bool,
 }
 
 /// All image sources of one source up to the configured order.
@@ -120,9 +123,38 @@ impl ImageTree {
                         .any(|&q| g.leg(source, q, [usize::MAX; 4], &mut [1.0; NUM_BANDS]))
             })
             .collect();
+        // Per wall, the walls meeting it at an angle at an end: a corner's two orders of
+        // reflection are kept together. On either side of the corner's diagonal only one order
+        // is valid; a path reaching the corner by bent legs, past no straight sight line
+        // between the sample points, kept only the order whose first wall the pruning saw
+        // (apartment 69: W9-W15-W0 without W9-W0-W15, the pair's early energy -18.7 dB in
+        // 1.3 mm). A wall the pruning does not see from the chain's last one is still taken
+        // when a wall at its corner is seen, its chain then going on only to that wall.
+        let partners: Vec<Vec<u32>> = (0..n)
+            .map(|j| {
+                let a = &g.panels[j];
+                (0..n)
+                    .filter(|&k| {
+                        let b = &g.panels[k];
+                        k != j
+                            && [a.a, a.b]
+                                .iter()
+                                .any(|&e| geom::dist(e, b.a) < 1e-6 || geom::dist(e, b.b) < 1e-6)
+                            && geom::cross(geom::sub(a.b, a.a), geom::sub(b.b, b.a)).abs() > 1e-9
+                    })
+                    .map(|k| k as u32)
+                    .collect()
+            })
+            .collect();
+        let sees = |i: u32, j: usize| match i {
+            u32::MAX => seen_by_source[j],
+            i => vis[i as usize * n + j],
+        };
         let mut images: Vec<Image> = Vec::new();
         // Per image, the last wall of its chain (u32::MAX: none, only the floor and ceiling).
         let mut last_wall: Vec<u32> = Vec::new();
+        // Per image taken only for a corner, the walls its chain may go on to.
+        let mut only: Vec<Option<Vec<u32>>> = Vec::new();
         let mut level: Vec<u32> = Vec::new();
         let reflectors: Vec<Reflector> = (0..n as u32)
             .map(Reflector::Wall)
@@ -142,25 +174,39 @@ impl ImageTree {
                     let im = &images[par as usize];
                     (im.pos, Some(im.refl), last_wall[par as usize])
                 };
+                let allowed = if par == u32::MAX {
+                    None
+                } else {
+                    only[par as usize].clone()
+                };
                 for &r in &reflectors {
                     if Some(r) == prefl {
                         continue;
                     }
+                    let mut next = None;
                     let pos = match r {
                         Reflector::Wall(j) => {
+                            if allowed.as_ref().is_some_and(|ks| !ks.contains(&j)) {
+                                continue;
+                            }
                             let j = j as usize;
                             // Floor and ceiling reflections leave a path's plan straight: the
                             // wall before them (or the source) must see this one, whichever
                             // order the commuting reflections come in.
-                            let ok = match pwall {
-                                u32::MAX => seen_by_source[j],
-                                i => vis[i as usize * n + j],
-                            };
-                            if !ok {
-                                continue;
+                            if !sees(pwall, j) {
+                                let ks: Vec<u32> = partners[j]
+                                    .iter()
+                                    .copied()
+                                    .filter(|&k| k != pwall && sees(pwall, k as usize))
+                                    .collect();
+                                if ks.is_empty() {
+                                    continue;
+                                }
+                                next = Some(ks);
                             }
                             reflect_wall(ppos, g.panels[j].a, g.panels[j].b)
                         }
+                        _ if allowed.is_some() => continue,
                         Reflector::Floor => [ppos[0], ppos[1], -ppos[2]],
                         Reflector::Ceiling => [ppos[0], ppos[1], 2.0 * g.ceiling - ppos[2]],
                     };
@@ -172,10 +218,13 @@ impl ImageTree {
                         Reflector::Wall(j) => j,
                         _ => pwall,
                     });
+                    let silent = next.is_some();
+                    only.push(next);
                     images.push(Image {
                         pos,
                         refl: r,
                         parent: par,
+                        silent,
                     });
                 }
             }
@@ -208,6 +257,9 @@ impl ImageTree {
         let mut pts: Vec<PathPoint> = Vec::with_capacity(10);
         let mut unfolded: Vec<P3> = Vec::with_capacity(10);
         for k in 0..self.images.len() {
+            if self.images[k].silent {
+                continue;
+            }
             chain.clear();
             let mut c = k as u32;
             while c != u32::MAX {
