@@ -123,29 +123,13 @@ impl ImageTree {
                         .any(|&q| g.leg(source, q, [usize::MAX; 4], &mut [1.0; NUM_BANDS]))
             })
             .collect();
-        // Per wall, the walls meeting it at an angle at an end: a corner's two orders of
-        // reflection are kept together. On either side of the corner's diagonal only one order
-        // is valid; a path reaching the corner by bent legs, past no straight sight line
-        // between the sample points, kept only the order whose first wall the pruning saw
-        // (apartment 69: W9-W15-W0 without W9-W0-W15, the pair's early energy -18.7 dB in
-        // 1.3 mm). A wall the pruning does not see from the chain's last one is still taken
-        // when a wall at its corner is seen, its chain then going on only to that wall.
-        let partners: Vec<Vec<u32>> = (0..n)
-            .map(|j| {
-                let a = &g.panels[j];
-                (0..n)
-                    .filter(|&k| {
-                        let b = &g.panels[k];
-                        k != j
-                            && [a.a, a.b]
-                                .iter()
-                                .any(|&e| geom::dist(e, b.a) < 1e-6 || geom::dist(e, b.b) < 1e-6)
-                            && geom::cross(geom::sub(a.b, a.a), geom::sub(b.b, b.a)).abs() > 1e-9
-                    })
-                    .map(|k| k as u32)
-                    .collect()
-            })
-            .collect();
+        // A corner's two orders of reflection are kept together. On either side of the
+        // corner's diagonal only one order is valid; a path reaching the corner by bent legs,
+        // past no straight sight line between the sample points, kept only the order whose
+        // first wall the pruning saw (apartment 69: W9-W15-W0 without W9-W0-W15, the pair's
+        // early energy -18.7 dB in 1.3 mm). A wall the pruning does not see from the chain's
+        // last one is still taken when a wall at its corner (`Geometry::corner_walls`) is
+        // seen, its chain then going on only to that wall.
         let sees = |i: u32, j: usize| match i {
             u32::MAX => seen_by_source[j],
             i => vis[i as usize * n + j],
@@ -194,7 +178,7 @@ impl ImageTree {
                             // wall before them (or the source) must see this one, whichever
                             // order the commuting reflections come in.
                             if !sees(pwall, j) {
-                                let ks: Vec<u32> = partners[j]
+                                let ks: Vec<u32> = g.corner_walls[j]
                                     .iter()
                                     .copied()
                                     .filter(|&k| k != pwall && sees(pwall, k as usize))

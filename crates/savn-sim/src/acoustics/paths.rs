@@ -128,6 +128,9 @@ pub struct Geometry {
     /// Per diffraction edge k (vertical), the walls with k at an end (in `wall_apex`): the
     /// panels whose shadow boundary it carries (a second bend's, [`Geometry::second_bend`]).
     edge_walls: Vec<Vec<usize>>,
+    /// Per wall, the walls meeting it at an angle at one of its ends (a corner's two walls:
+    /// the image sources keep its two orders of reflection together).
+    pub corner_walls: Vec<Vec<u32>>,
     /// Per wall, the points along it where a reflection stops (or starts) without an edge
     /// model to fade it: see [`WallSplit`].
     pub wall_splits: Vec<Vec<WallSplit>>,
@@ -289,6 +292,7 @@ impl Geometry {
                 edge_walls[k].push(j);
             }
         }
+        let corner_walls = corner_walls(&panels[..scene.walls.len()]);
         let wall_splits = wall_splits(scene);
         let normals = panels
             .iter()
@@ -325,6 +329,7 @@ impl Geometry {
             corner_open,
             wall_apex,
             edge_walls,
+            corner_walls,
             wall_splits,
             absorption: table.iter().map(|m| m.absorption).collect(),
             scattering: table.iter().map(|m| m.scattering).collect(),
@@ -1073,16 +1078,9 @@ impl Geometry {
             let r = geom::norm(off);
             r <= 1e-9 || geom::dot(off, mid) >= (cos_half - 1e-9) * r
         };
-        let (a2, d) = (xy(a), geom::sub(xy(b), xy(a)));
-        let dd = geom::dot(d, d);
-        let t = if dd > 0.0 {
-            (geom::dot(geom::sub(c, a2), d) / dd).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        let n = geom::add(a2, geom::scale(d, t));
+        let n = geom::closest_on_segment(c, xy(a), xy(b));
         if !open(n) {
-            return (open(a2) && open(xy(b))).then_some(true);
+            return (open(xy(a)) && open(xy(b))).then_some(true);
         }
         let at = [self.edges[k][0], self.edges[k][1], z];
         (!self.panel_blocks([n[0], n[1], z], at)).then_some(false)
@@ -1632,6 +1630,26 @@ fn wall_splits(scene: &Scene) -> Vec<Vec<WallSplit>> {
                 }
             }
             out
+        })
+        .collect()
+}
+
+/// Per wall of `walls`, the others meeting it at an angle at one of its ends.
+fn corner_walls(walls: &[Panel]) -> Vec<Vec<u32>> {
+    let meets = |a: &Panel, b: &Panel| {
+        [a.a, a.b]
+            .iter()
+            .any(|&e| geom::dist(e, b.a) < 1e-6 || geom::dist(e, b.b) < 1e-6)
+            && geom::cross(geom::sub(a.b, a.a), geom::sub(b.b, b.a)).abs() > 1e-9
+    };
+    walls
+        .iter()
+        .enumerate()
+        .map(|(j, a)| {
+            (0..walls.len())
+                .filter(|&k| k != j && meets(a, &walls[k]))
+                .map(|k| k as u32)
+                .collect()
         })
         .collect()
 }

@@ -34,6 +34,11 @@ pub fn dist(a: P2, b: P2) -> f64 {
 
 /// Distance from point `p` to segment `a`-`b`.
 pub fn point_segment_dist(p: P2, a: P2, b: P2) -> f64 {
+    dist(p, closest_on_segment(p, a, b))
+}
+
+/// The point of segment a-b nearest to `p`.
+pub fn closest_on_segment(p: P2, a: P2, b: P2) -> P2 {
     let ab = sub(b, a);
     let l2 = dot(ab, ab);
     let t = if l2 > 0.0 {
@@ -41,7 +46,7 @@ pub fn point_segment_dist(p: P2, a: P2, b: P2) -> f64 {
     } else {
         0.0
     };
-    dist(p, add(a, scale(ab, t)))
+    add(a, scale(ab, t))
 }
 
 /// Proper or touching intersection of segments p1-p2 and q1-q2.
