@@ -128,6 +128,24 @@ class TrainConfig:
 
 
 @dataclass
+class WarmupConfig:
+    """Supervised warm-up of a learned agent before PPO (SAVi-style; off with `frames: 0`):
+    `frames` env steps of a random walk (a uniform move, or Stop with probability
+    `stop_prob`, which ends the episode and starts another), then `epochs` passes over those
+    rollouts training the perception, the GRU and the goal and Stop heads on the privileged
+    training targets only (goal head: `goal_coef` x MSE; Stop head: ppo.stop_coef x BCE
+    towards `on_target`; plus the agent's own regulariser). No action is imitated: the three
+    moves and the critic are left as initialised, PPO alone trains them. The warm-up's frames count
+    in train.frames (PPO gets the rest). Needs the goal head (model.goal_coef > 0)."""
+
+    frames: int = 0
+    epochs: int = 4
+    lr: float = 1e-3
+    stop_prob: float = 0.02
+    goal_coef: float = 1.0
+
+
+@dataclass
 class EvalConfig:
     episodes: int = 500
     split: str = "val"
@@ -165,6 +183,7 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     extractor: ExtractorConfig = field(default_factory=ExtractorConfig)
+    warmup: WarmupConfig = field(default_factory=WarmupConfig)
     run_dir: str = "runs/default"
 
     def env_json(self) -> str:
@@ -189,6 +208,7 @@ SECTIONS = {
     "train": TrainConfig,
     "eval": EvalConfig,
     "extractor": ExtractorConfig,
+    "warmup": WarmupConfig,
 }
 
 
@@ -330,6 +350,8 @@ def validate(cfg: Config) -> None:
         "model.alpha",
         "model.goal_coef",
         "train.max_minutes",
+        "warmup.frames",
+        "warmup.goal_coef",
     ):
         v = _get(cfg, key)
         if not v >= 0.0:
@@ -340,6 +362,23 @@ def validate(cfg: Config) -> None:
     for key in ("train.torch_threads", "train.env_threads", "extractor.decorrelate_steps"):
         if _get(cfg, key) < 0:
             raise ConfigError(f"config `{key}`: expected an integer >= 0, got {_get(cfg, key)!r}")
+    _positive(cfg, "warmup.epochs")
+    if not cfg.warmup.lr > 0.0:
+        raise ConfigError(f"config `warmup.lr`: expected a positive number, got {cfg.warmup.lr!r}")
+    if not 0.0 <= cfg.warmup.stop_prob < 1.0:
+        raise ConfigError(
+            f"config `warmup.stop_prob`: expected a value in [0, 1), got {cfg.warmup.stop_prob!r}"
+        )
+    if cfg.warmup.frames > 0 and cfg.model.goal_coef <= 0:
+        raise ConfigError(
+            "config `warmup.frames`: the warm-up trains the goal head, which needs "
+            "model.goal_coef > 0"
+        )
+    if cfg.warmup.frames >= cfg.train.frames:
+        raise ConfigError(
+            f"config `warmup.frames`: {cfg.warmup.frames} leaves no PPO frames of "
+            f"train.frames ({cfg.train.frames}); the warm-up counts in the budget"
+        )
     for key in ("train.eval_split", "eval.split"):
         if _get(cfg, key) not in ("train", "val", "test"):
             raise ConfigError(

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.nn import utils as nn_utils
 
 from savn import ConfigError, bake
 from savn.allocator import keep_freed_memory
@@ -226,7 +227,10 @@ class Trainer:
             self.forward = torch.compile(self.agent)
         t, n = cfg.ppo.rollout_steps, self.num_envs
         self.frames_per_update = t * n * self.dist.world_size  # all ranks' frames
-        self.total_updates = math.ceil(cfg.train.frames / self.frames_per_update)
+        # The warm-up's rollouts (whole ones) count in the budget; PPO gets the rest.
+        self.warmup_rollouts = math.ceil(cfg.warmup.frames / self.frames_per_update)
+        ppo_frames = cfg.train.frames - self.warmup_rollouts * self.frames_per_update
+        self.total_updates = max(1, math.ceil(ppo_frames / self.frames_per_update))
         self.ppo = PPO(self.agent, cfg.ppo, self.total_updates, self.dist, self.forward)
         specs = {}
         for k in self.agent.train_keys():
@@ -242,6 +246,7 @@ class Trainer:
             else:
                 sp = self.env.single_observation_space[k]
                 specs[k] = (tuple(sp.shape), getattr(torch, np.dtype(sp.dtype).name))
+        self.specs = specs
         self.storage = RolloutStorage(t, n, specs, self.agent.hidden_size, self.device)
         # One pinned host-to-device copy per step on CUDA; on the CPU tensors view the numpy
         # arrays (no copy at all).
@@ -250,6 +255,7 @@ class Trainer:
         self.mb_gen = torch.Generator().manual_seed(seed + 1)
         self.update = 0
         self.frames = 0
+        self.warmed_up = self.warmup_rollouts == 0
         self.best_spl = -1.0
         self.recent = deque(maxlen=100)
         self.ep_return = np.zeros(n, dtype=np.float64)
@@ -391,6 +397,7 @@ class Trainer:
             "kind": "savn-train-state",
             "optimizer": self.ppo.optimizer.state_dict(),
             "best_spl": self.best_spl,
+            "warmed_up": self.warmed_up,
             **ranks[0],
             "recent": list(self.recent),
             "world_size": self.dist.world_size,
@@ -420,6 +427,7 @@ class Trainer:
                 f"run directory {self.run_dir}: the checkpoint does not fit this run: {e}"
             ) from None
         self.update, self.frames, self.best_spl = st["update"], st["frames"], st["best_spl"]
+        self.warmed_up = bool(st.get("warmed_up", True))
         self.sample_gen.set_state(rs["sample_gen"])
         self.mb_gen.set_state(rs["mb_gen"])
         torch.set_rng_state(rs["torch_rng"])
@@ -432,8 +440,17 @@ class Trainer:
         self.recent = deque(st["recent"], maxlen=100)
 
     # ---------- one update ----------
-    def collect(self) -> dict:
-        agent, st, n = self.agent, self.storage, self.num_envs
+    def collect(self, storage: RolloutStorage | None = None, random_walk: bool = False) -> dict:
+        """One rollout of `ppo.rollout_steps` steps into `storage` (default the PPO's).
+        `random_walk`: the warm-up's actions (Stop with probability warmup.stop_prob, else a
+        uniform move) instead of the policy's, which is not run; its episodes are not counted
+        in the training statistics."""
+        agent, n = self.agent, self.num_envs
+        st = self.storage if storage is None else storage
+        if random_walk:
+            p_stop = self.cfg.warmup.stop_prob
+            walk = torch.tensor([p_stop, *[(1.0 - p_stop) / 3.0] * 3]).repeat(n, 1)
+            self.hidden = agent.initial_state(n, self.device)
         keys = [k for k in agent.train_keys() if k not in agent.derived]
         env_s = learn_s = 0.0
         st.h0.copy_(self.hidden)
@@ -448,11 +465,16 @@ class Trainer:
             with torch.inference_mode():
                 x = {**x, **agent.precompute(x)}
                 st.insert_obs(t, x, first, valid_t, on_t)
-                out = self.forward(x, self.hidden, first.view(1, n))
-                logp_all = torch.log_softmax(out.logits.float(), dim=-1)
-                action = torch.multinomial(logp_all.exp().cpu(), 1, generator=self.sample_gen)
-                logp = logp_all.gather(1, action.to(self.device)).squeeze(1)
-            self.hidden = out.hidden
+                if random_walk:
+                    action = torch.multinomial(walk, 1, generator=self.sample_gen)
+                    logp = value = torch.zeros(n, device=self.device)
+                else:
+                    out = self.forward(x, self.hidden, first.view(1, n))
+                    logp_all = torch.log_softmax(out.logits.float(), dim=-1)
+                    action = torch.multinomial(logp_all.exp().cpu(), 1, generator=self.sample_gen)
+                    logp = logp_all.gather(1, action.to(self.device)).squeeze(1)
+                    value = out.value.float()
+                    self.hidden = out.hidden
             a = action.squeeze(1).numpy()
             t1 = time.perf_counter()
             obs, reward, term, trunc, info = self.env.step(a)
@@ -461,7 +483,7 @@ class Trainer:
                 t,
                 action.squeeze(1).to(self.device),
                 logp,
-                out.value.float(),
+                value,
                 torch.from_numpy(np.asarray(reward, dtype=np.float32)).to(self.device),
                 torch.from_numpy(term).to(self.device),
                 torch.from_numpy(trunc).to(self.device),
@@ -488,15 +510,17 @@ class Trainer:
         t0 = time.perf_counter()
         if "goal" in keys:
             self.info["goal"] = self._goal_targets()
-        with torch.inference_mode():
-            x, first, _, _ = self._step_inputs(keys, ~self.prev_done)
-            last_value = self.forward(x, self.hidden, first.view(1, n)).value.float()
-        st.compute_returns(last_value.clone(), self.cfg.ppo.gamma, self.cfg.ppo.gae_lambda)
+        if not random_walk:  # the warm-up needs no returns
+            with torch.inference_mode():
+                x, first, _, _ = self._step_inputs(keys, ~self.prev_done)
+                last_value = self.forward(x, self.hidden, first.view(1, n)).value.float()
+            st.compute_returns(last_value.clone(), self.cfg.ppo.gamma, self.cfg.ppo.gae_lambda)
         learn_s += time.perf_counter() - t0
         if self.dist.enabled:  # every rank logs (and keeps in `recent`) all ranks' episodes
             finished = [e for part in self.dist.all_gather(finished) for e in part]
             stops, steps_valid = self.dist.sum([stops, steps_valid])
-        self.recent.extend(finished)
+        if not random_walk:
+            self.recent.extend(finished)
         return {
             "episodes": finished,
             "env_s": env_s,
@@ -532,6 +556,68 @@ class Trainer:
         first = torch.from_numpy(np.asarray(info["is_first"], dtype=bool)).to(self.device)
         on_t = torch.from_numpy(np.asarray(info["on_target"], dtype=bool)).to(self.device)
         return x, first, torch.from_numpy(valid).to(self.device), on_t
+
+    def warmup(self) -> None:
+        """The supervised warm-up (`warmup` section, `WarmupConfig`): random-walk rollouts,
+        then `warmup.epochs` passes over them training the perception, the GRU and the goal
+        and Stop heads on the privileged targets. The actor's moves and the critic get no
+        gradient (no loss reads them; the Stop head is the actor's first row). Counts its
+        frames; PPO starts after it with a fresh optimiser state. Rank 0 logs one line per
+        epoch (`phase: warmup`) to metrics.jsonl."""
+        from tqdm import tqdm
+
+        w, ppo = self.cfg.warmup, self.cfg.ppo
+        t, n = ppo.rollout_steps, self.num_envs
+        main = self.dist.is_main
+        quiet = not (self.progress and main)
+        t0 = time.perf_counter()
+        rollouts = []
+        env_s = 0.0
+        for _ in tqdm(range(self.warmup_rollouts), desc="warm-up: random walk", disable=quiet):
+            st = RolloutStorage(t, n, self.specs, self.agent.hidden_size, self.device)
+            env_s += self.collect(st, random_walk=True)["env_s"]
+            rollouts.append(st)
+        self.frames = self.warmup_rollouts * self.frames_per_update
+        collect_s = time.perf_counter() - t0
+        opt = torch.optim.Adam(self.ppo.params, lr=w.lr, eps=ppo.adam_eps)
+        self.agent.train()
+        order_gen = torch.Generator().manual_seed(self.dist.seed(self.cfg.train.seed) + 2)
+        for epoch in range(w.epochs):
+            t1 = time.perf_counter()
+            sums: dict[str, float] = {}
+            count = 0
+            order = torch.randperm(len(rollouts), generator=order_gen).tolist()
+            for i in tqdm(order, desc=f"warm-up: epoch {epoch + 1}/{w.epochs}", disable=quiet):
+                for mb in rollouts[i].minibatches(ppo.num_minibatches, self.mb_gen):
+                    loss, terms = self.ppo.supervised_losses(mb, w.goal_coef)
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    self.dist.average_gradients(self.ppo.params)
+                    nn_utils.clip_grad_norm_(self.ppo.params, ppo.max_grad_norm)
+                    opt.step()
+                    for k, v in terms.items():
+                        sums[k] = sums.get(k, 0.0) + v
+                    count += 1
+            rec = {
+                "update": 0,
+                "frames": self.frames,
+                "phase": "warmup",
+                "epoch": epoch + 1,
+                **{f"loss/{k}": v / max(count, 1) for k, v in sums.items()},
+                "time/epoch_s": time.perf_counter() - t1,
+            }
+            if epoch == 0:
+                rec.update({"time/collect_s": collect_s, "time/env_s": env_s})
+            self._log(rec)
+        del rollouts
+        self.warmed_up = True
+        # The PPO's own episodes start from here, with the GRU state of a fresh start.
+        self.hidden = self.agent.initial_state(n, self.device)
+        if main and self.progress:
+            print(
+                f"savn: warm-up done: {self.frames} frames in "
+                f"{time.perf_counter() - t0:.0f} s (collect {collect_s:.0f} s)"
+            )
 
     def train_update(self) -> dict:
         t0 = time.perf_counter()
@@ -627,7 +713,7 @@ class Trainer:
             else min(self.total_updates, self.update + max_updates)
         )
         bar = tqdm(
-            total=target * self.frames_per_update,
+            total=(self.warmup_rollouts + target) * self.frames_per_update,
             initial=self.frames,
             unit="fr",
             unit_scale=True,
@@ -640,6 +726,12 @@ class Trainer:
         limit_s = c.max_minutes * 60.0
         with distributed.StopSignals() as stop:
             try:
+                if not self.warmed_up:
+                    self.warmup()
+                    bar.update(self.frames)
+                    if c.eval_every:
+                        self._validate_and_keep_best()
+                    self.save()
                 while self.update < target:
                     # At each update boundary: the time limit or a stop signal on any rank stops
                     # every rank here (one tiny all-reduce under torchrun).

@@ -81,6 +81,25 @@ class PPO:
             terms["clip_frac"] = masked_mean(((ratio - 1.0).abs() > clip).float(), w)
         return loss, {k: float(t.detach()) for k, t in terms.items()}
 
+    def supervised_losses(self, mb: dict, goal_coef: float) -> tuple[torch.Tensor, dict]:
+        """The warm-up's loss of one minibatch (`Trainer.warmup`): the privileged training
+        targets only — goal head (`goal_coef` x MSE), Stop head (ppo.stop_coef x BCE) and the
+        agent's own regulariser; no PPO term, so the actor's moves and the critic get no
+        gradient."""
+        out = self.forward(mb["obs"], mb["h0"], mb["first"])
+        w = mb["valid"].float()
+        goal_loss = masked_mean(self.policy.goal_loss(out, mb["obs"]["goal"]), w)
+        loss = goal_coef * goal_loss
+        terms = {"goal_loss": goal_loss}
+        if self.cfg.stop_coef > 0:
+            stop_loss = masked_mean(stop_loss_of(out, mb["on_target"]), w)
+            loss = loss + self.cfg.stop_coef * stop_loss
+            terms["stop_loss"] = stop_loss
+        for name, term in self.policy.aux_losses(out, mb["obs"], mb["valid"]).items():
+            loss = loss + term
+            terms[name] = term
+        return loss, {k: float(t.detach()) for k, t in terms.items()}
+
     def update(self, storage, update: int, generator: torch.Generator) -> dict:
         cfg = self.cfg
         lr, clip = self.schedule(update)
