@@ -20,6 +20,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import math
 import re
 from dataclasses import dataclass, field
 from os import PathLike
@@ -198,35 +199,38 @@ def _typed(where: str, value: Any, default: Any) -> Any:
     if default is None:  # optional string fields
         if value is None or isinstance(value, str):
             return value
-        raise ConfigError(f"config `{where}`: expected a string or null, got {value!r}")
+        raise ConfigError(f"config `{where}`: expected a string or null, got {_short(value)}")
     if want is bool:
         if isinstance(value, bool):
             return value
-        raise ConfigError(f"config `{where}`: expected true or false, got {value!r}")
+        raise ConfigError(f"config `{where}`: expected true or false, got {_short(value)}")
     if want is int:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"config `{where}`: expected an integer, got {value!r}")
+            raise ConfigError(f"config `{where}`: expected an integer, got {_short(value)}")
         if isinstance(value, float) and not value.is_integer():
-            raise ConfigError(f"config `{where}`: expected an integer, got {value!r}")
+            raise ConfigError(f"config `{where}`: expected an integer, got {_short(value)}")
         return int(value)
     if want is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"config `{where}`: expected a number, got {value!r}")
+            raise ConfigError(f"config `{where}`: expected a number, got {_short(value)}")
+        if not math.isfinite(value):
+            raise ConfigError(f"config `{where}`: expected a finite number, got {_short(value)}")
         return float(value)
     if want is list:
         if not isinstance(value, list):
-            raise ConfigError(f"config `{where}`: expected a list, got {value!r}")
+            raise ConfigError(f"config `{where}`: expected a list, got {_short(value)}")
         return list(value)
     if want is str:
         if not isinstance(value, str):
-            raise ConfigError(f"config `{where}`: expected a string, got {value!r}")
+            raise ConfigError(f"config `{where}`: expected a string, got {_short(value)}")
         return value
     return value
 
 
 def _section(name: str, cls, sec: Any):
     if not isinstance(sec, dict):
-        raise ConfigError(f"config `{name}`: expected a mapping, got {type(sec).__name__}")
+        got = "null" if sec is None else type(sec).__name__
+        raise ConfigError(f"config `{name}`: expected a mapping (a section), got {got}")
     defaults = cls()
     names = {f.name for f in dataclasses.fields(cls)}
     kwargs = {}
@@ -266,10 +270,7 @@ def _parse_override(item: str) -> tuple[list[str], Any]:
     path = [p for p in key.strip().split(".") if p]
     if not path:
         raise ConfigError(f"--set `{item}`: empty key")
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else None
-    except yaml.YAMLError as e:
-        raise ConfigError(f"--set `{item}`: cannot parse value: {e}") from None
+    value = parse_yaml(raw, f"--set `{key.strip()}`") if raw.strip() else None
     if isinstance(value, str) and _NUMBER.fullmatch(value.strip()):
         # YAML 1.1 reads `1e9` (no dot) as a string; on the command line it means a number.
         value = float(value)
@@ -288,15 +289,18 @@ def from_dict(d: dict[str, Any]) -> Config:
             raise ConfigError(
                 f"config `{k}`: unknown key; expected one of: {', '.join(sorted(known))}"
             )
-    env = d.pop("env", None) or {}
+    env = d.pop("env", {})
     if not isinstance(env, dict):
-        raise ConfigError(f"config `env`: expected a mapping, got {type(env).__name__}")
+        got = "null" if env is None else type(env).__name__
+        raise ConfigError(f"config `env`: expected a mapping (a section), got {got}")
     _check_keys(env, default_env(), "env.")
     kwargs: dict[str, Any] = {"env": env}
     for name, cls in SECTIONS.items():
-        kwargs[name] = _section(name, cls, d.pop(name, None) or {})
+        kwargs[name] = _section(name, cls, d.pop(name, {}))
     if "run_dir" in d:
-        kwargs["run_dir"] = str(d.pop("run_dir"))
+        kwargs["run_dir"] = _typed("run_dir", d.pop("run_dir"), "")
+        if not kwargs["run_dir"]:
+            raise ConfigError("config `run_dir`: expected a folder path, got an empty string")
     cfg = Config(**kwargs)
     validate(cfg)
     return cfg
@@ -337,6 +341,11 @@ def validate(cfg: Config) -> None:
     for key in ("train.eval_every", "train.checkpoint_every", "train.eval_episodes"):
         if _get(cfg, key) < 0:
             raise ConfigError(f"config `{key}`: expected an integer >= 0, got {_get(cfg, key)!r}")
+    if cfg.train.eval_every > 0 and cfg.train.eval_episodes < 1:
+        raise ConfigError(
+            f"config `train.eval_episodes`: expected a positive integer while train.eval_every "
+            f"> 0 (validation on), got {cfg.train.eval_episodes}"
+        )
     for key in ("train.torch_threads", "train.env_threads", "extractor.decorrelate_steps"):
         if _get(cfg, key) < 0:
             raise ConfigError(f"config `{key}`: expected an integer >= 0, got {_get(cfg, key)!r}")
@@ -430,15 +439,13 @@ def load_config(
     elif path is None:
         base = {}
     else:
-        p = Path(path)
-        if not p.is_file():
-            raise FileNotFoundError(f"config file {p}: not found")
-        try:
-            base = yaml.load(p.read_text(), Loader=_UniqueKeyLoader) or {}
-        except yaml.YAMLError as e:
-            raise ConfigError(f"config file {p}: invalid YAML: {e}") from None
-        if not isinstance(base, dict):
-            raise ConfigError(f"config file {p}: expected a mapping at the top level")
+        base = read_yaml_mapping(Path(path))
+    base = apply_overrides(base, overrides)
+    return from_dict(base)
+
+
+def apply_overrides(base: dict, overrides) -> dict:
+    """`base` (a config dict, changed in place and returned) with `key.sub=value` overrides."""
     for item in overrides:
         keys, value = _parse_override(item)
         cur = base
@@ -448,4 +455,88 @@ def load_config(
                 raise ConfigError(f"--set `{item}`: `{k}` is not a section")
             cur = nxt
         cur[keys[-1]] = value
-    return from_dict(base)
+    return base
+
+
+MAX_CONFIG_BYTES = 1 << 20
+"""Largest config file (or `--set` value) read, in bytes."""
+MAX_CONFIG_NODES = 100_000
+"""Most YAML nodes a config may hold once its aliases are expanded (an alias bomb of a few
+hundred bytes would otherwise expand to gigabytes)."""
+
+
+def _expanded_nodes(root, where: str) -> int:
+    """Nodes of a composed YAML document with its aliases expanded, counted without expanding
+    them (each node's count once, memoised); ConfigError past MAX_CONFIG_NODES or on a cycle."""
+    sizes: dict[int, int] = {}
+    stack = [(root, False)]
+    active: set[int] = set()
+    while stack:
+        node, done = stack.pop()
+        nid = id(node)
+        if nid in sizes:
+            continue
+        if isinstance(node, yaml.SequenceNode):
+            kids = list(node.value)
+        elif isinstance(node, yaml.MappingNode):
+            kids = [x for pair in node.value for x in pair]
+        else:
+            kids = []
+        if not done:
+            if nid in active:
+                raise ConfigError(f"{where}: a YAML alias refers to itself (a recursive value)")
+            active.add(nid)
+            stack.append((node, True))
+            stack.extend((k, False) for k in kids if id(k) not in sizes)
+            continue
+        active.discard(nid)
+        n = 1 + sum(sizes.get(id(k), 0) for k in kids)
+        if n > MAX_CONFIG_NODES:
+            raise ConfigError(
+                f"{where}: more than {MAX_CONFIG_NODES} YAML values once its aliases are "
+                "expanded (an alias bomb?)"
+            )
+        sizes[nid] = n
+    return sizes.get(id(root), 0)
+
+
+def parse_yaml(text: str, where: str):
+    """YAML text parsed with the duplicate-key check, its size and its expanded size bounded
+    before anything is built; ConfigError naming `where`."""
+    if len(text) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{where}: {len(text)} bytes, more than the {MAX_CONFIG_BYTES} allowed")
+    loader = _UniqueKeyLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _expanded_nodes(node, where)
+        return loader.construct_document(node)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{where}: invalid YAML: {e}") from None
+    except RecursionError:
+        raise ConfigError(f"{where}: YAML nested too deeply") from None
+    finally:
+        loader.dispose()
+
+
+def read_yaml_mapping(p: Path) -> dict:
+    """A config file's top-level mapping (an empty file: {}), checked and bounded."""
+    p = Path(p)
+    if not p.is_file():
+        raise FileNotFoundError(f"config file {p}: not found")
+    if p.stat().st_size > MAX_CONFIG_BYTES:
+        raise ConfigError(
+            f"config file {p}: {p.stat().st_size} bytes, more than the {MAX_CONFIG_BYTES} allowed"
+        )
+    base = parse_yaml(p.read_text(), f"config file {p}")
+    if base is None:
+        return {}
+    if not isinstance(base, dict):
+        raise ConfigError(f"config file {p}: expected a mapping at the top level")
+    return base
+
+
+def _short(value: Any, n: int = 120) -> str:
+    r = repr(value)
+    return r if len(r) <= n else r[:n] + f"... ({len(r)} characters)"

@@ -22,6 +22,7 @@ import math
 import os
 import random
 import time
+import weakref
 from collections import deque
 from pathlib import Path
 
@@ -147,6 +148,20 @@ def agent_from_checkpoint(path, device="cpu"):
     return agent, cfg
 
 
+def _take_run_lock(run_dir: Path):
+    """The run directory's lock (`savn.runlock`), taken by the process that writes it (rank 0
+    under torchrun; the other ranks write nothing): RunLockError naming the owner if another
+    process holds it."""
+    from savn import runlock
+
+    if os.environ.get("RANK", "0") != "0":
+        return None
+    lock = runlock.acquire(run_dir)
+    if lock.stale:
+        print(f"savn: note: {lock.stale}")
+    return lock
+
+
 class Trainer:
     def __init__(
         self,
@@ -155,10 +170,35 @@ class Trainer:
         resume: bool = False,
         progress: bool = True,
         frames: int | None = None,
+        request=None,
     ):
-        """`cfg`: the run's config (ignored on `resume`, which continues the run directory's
-        own config; `frames` then extends or shortens its budget)."""
+        """`cfg`: the run's config (ignored on `resume`, which continues the run as recorded;
+        `frames` then extends or shortens its budget, and `request` (a
+        `savn.resume.ResumeRequest`) is what the resume was asked with: refused where it
+        changes what ran). The run directory is locked (`savn.runlock`) from here until
+        `close()` or the end of the process."""
         self.run_dir = Path(run_dir)
+        if resume and not self.run_dir.is_dir():
+            raise FileNotFoundError(f"run directory {self.run_dir}: not found (nothing to resume)")
+        self._lock = _take_run_lock(self.run_dir)
+        try:
+            self._setup(cfg, resume, progress, frames, request)
+        except BaseException:
+            self.close()
+            raise
+        if self._lock is not None:
+            weakref.finalize(self, self._lock.release)
+
+    def close(self) -> None:
+        """Releases the run directory (also done when the trainer is freed or the process
+        ends)."""
+        lock, self._lock = getattr(self, "_lock", None), None
+        if lock is not None:
+            lock.release()
+
+    def _setup(self, cfg, resume, progress, frames, request) -> None:
+        from savn import resume as resuming
+
         self.progress = progress
         self.stopped_by = None  # the signal that ended `run` early, if one did
         ckdir = self.run_dir / "ckpt"
@@ -166,9 +206,10 @@ class Trainer:
         notes = []
         if resume:
             state, notes = self._load_resume(ckdir)
-            cfg = load_config(state["config"], ())
-            if frames is not None:
-                cfg.train.frames = int(frames)
+            recorded = (
+                state["config"] if state is not None else resuming.recorded_from_yaml(self.run_dir)
+            )
+            cfg = resuming.resumed_config(recorded, self.run_dir, request, frames)
         else:
             cfg = prepare_config(cfg)
             if any((self.run_dir / f).exists() for f in ("config.yaml", "metrics.jsonl", "ckpt")):
@@ -258,7 +299,10 @@ class Trainer:
             self._restore(state)
             if self.dist.is_main:
                 self._trim_logs()
+                self._record_config()
         else:
+            if self.dist.is_main and resume:
+                self._trim_logs()  # no checkpoint yet: the run starts again at update 0
             if self.dist.is_main:
                 self.run_dir.mkdir(parents=True, exist_ok=True)
                 write_text_atomic(self.run_dir / "config.yaml", cfg.to_yaml())
@@ -299,10 +343,25 @@ class Trainer:
         return load_config(d, ())
 
     # ---------- checkpoints ----------
-    def _load_resume(self, ckdir: Path) -> tuple[dict, list[str]]:
+    def _record_config(self) -> None:
+        """config.yaml says what runs (a resume may have changed its budget or cadence)."""
+        p = self.run_dir / "config.yaml"
+        text = self.cfg.to_yaml()
+        if not p.is_file() or p.read_text() != text:
+            write_text_atomic(p, text)
+
+    def _load_resume(self, ckdir: Path) -> tuple[dict | None, list[str]]:
         """The newest good training state (latest.pt, else previous.pt) and warnings naming
         what was skipped. A crash between the two renames of `save` leaves previous.pt only."""
         errors = []
+        if not any((ckdir / n).exists() for n in ("latest.pt", "previous.pt")):
+            if (self.run_dir / "config.yaml").is_file():
+                # Stopped before its first checkpoint (a config error at the first validation,
+                # a crash): the run restarts from update 0 as recorded.
+                return None, [
+                    f"run directory {self.run_dir}: no checkpoint yet; the run starts again "
+                    "from update 0 as recorded in config.yaml"
+                ]
         for name in ("latest.pt", "previous.pt"):
             p = ckdir / name
             if not p.exists():

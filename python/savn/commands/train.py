@@ -55,7 +55,9 @@ def register(groups) -> None:
     _add_setting(p)
     p.add_argument("--agent", choices=AGENTS, default=None, help="agent (default: model.agent)")
     p.add_argument("--run-dir", default=None, help="run directory (default: config run_dir)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
+    from savn.resume import HELP as RESUME_HELP
+
+    p.add_argument("--resume", action="store_true", help=RESUME_HELP)
     p.add_argument("--device", default=None, help="auto | cpu | cuda[:N] (default train.device)")
     p.add_argument("--frames", type=int, default=None, help="frame budget (train.frames)")
     p.add_argument("--seed", type=int, default=None, help="training seed (train.seed)")
@@ -173,19 +175,21 @@ def _train(args) -> int:
             from savn import ConfigError
 
             raise ConfigError("--resume needs --run-dir (the run to continue)")
-        from savn.config import load_config
+        from savn.resume import ResumeRequest
 
-        cfg = load_config(None)
-        t = Trainer(
-            cfg, args.run_dir, resume=True, progress=not args.no_progress, frames=args.frames
-        )
+        # What the resume is asked with: refused where it changes what ran (savn.resume).
+        request = ResumeRequest(args.config, [*extra, *args.overrides])
+        t = Trainer(None, args.run_dir, resume=True, progress=not args.no_progress, request=request)
     else:
         cfg = config_from_args(args, extra)
         run_dir = args.run_dir or cfg.run_dir
         t = Trainer(cfg, run_dir, progress=not args.no_progress)
-    t0 = time.perf_counter()
-    last = t.run()
-    dt = time.perf_counter() - t0
+    try:
+        t0 = time.perf_counter()
+        last = t.run()
+        dt = time.perf_counter() - t0
+    finally:
+        t.close()
     if not t.dist.is_main:
         return 0
     if t.stopped_by:

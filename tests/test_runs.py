@@ -1,0 +1,297 @@
+"""Training and evaluation that cannot lie or clobber (#34): a run directory has one owner at a
+time, `--resume` continues the run as recorded and refuses what would change it, evaluations
+land beside what they evaluate and never replace another's, caches and checkpoints are checked
+against the evaluation that reads them, config values are finite and bounded."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+import yaml
+from conftest import ROOT, tiny_train
+from savn.cli import main
+from savn.config import load_config
+from savn.rl.checkpoint import load_checkpoint
+
+FRAMES_PER_UPDATE = 8 * 2  # TINY_TRAIN: rollout steps x envs
+LONG = FRAMES_PER_UPDATE * 100_000  # a budget no test waits for: the winner is stopped
+
+
+def updates(path) -> list[int]:
+    if not path.exists():
+        return []
+    return [json.loads(x)["update"] for x in path.read_text().splitlines()]
+
+
+def tiny_yaml(tmp_path, name="tiny.yaml", **sections):
+    p = tmp_path / name
+    p.write_text(yaml.safe_dump(tiny_train(**sections)))
+    return str(p)
+
+
+def popen_train(args):
+    return subprocess.Popen(
+        [sys.executable, "-m", "savn", "train", "--no-progress", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+        cwd=ROOT,
+    )
+
+
+RACE_TIMEOUT = float(os.environ.get("SAVN_TEST_RACE_TIMEOUT", "600"))
+
+
+def wait_for(cond, procs, what, timeout=RACE_TIMEOUT):
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            for p in procs:
+                p.kill()
+            pytest.fail(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
+def race(cmds, run):
+    """Starts the commands together; one must be refused naming the other's pid while the
+    other trains on. Stops the winner with SIGTERM once it has logged an update past what
+    `run` held, and returns (winner index, winner output)."""
+    before = len(updates(run / "metrics.jsonl"))
+    procs = [popen_train(c) for c in cmds]
+    try:
+        wait_for(lambda: any(p.poll() is not None for p in procs), procs, "a trainer to end")
+        loser = next(i for i, p in enumerate(procs) if p.poll() is not None)
+        winner = 1 - loser
+        out = procs[loser].communicate()[0]
+        assert procs[loser].returncode == 1, out[-3000:]
+        assert f"in use by pid {procs[winner].pid} on host" in out, out[-3000:]
+        assert "savn train" in out  # the owner's command is named
+        wait_for(
+            lambda: (
+                len(updates(run / "metrics.jsonl")) > before + 1 or procs[winner].poll() is not None
+            ),
+            procs,
+            "the winner's updates",
+        )
+        procs[winner].send_signal(signal.SIGTERM)
+        w_out = procs[winner].communicate(timeout=600)[0]
+        assert procs[winner].returncode == 0, w_out[-3000:]
+        assert "stopped by SIGTERM" in w_out, w_out[-3000:]
+        return winner, w_out
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+def test_two_trainers_on_one_run_directory_one_refused_then_two_resumes(tmp_path):
+    """Failed before #34: both trainers exited 0, metrics.jsonl held every update twice and
+    config.yaml was one run's while the checkpoints were the other's."""
+    cfg = tiny_yaml(tmp_path, train={"frames": LONG})
+    run = tmp_path / "run"
+    cmds = [["--config", cfg, "--run-dir", str(run), "--seed", str(s)] for s in (3, 4)]
+    winner, _ = race(cmds, run)
+    seed = (3, 4)[winner]
+    got = updates(run / "metrics.jsonl")
+    assert got == list(range(1, len(got) + 1))  # the winner's updates, each once
+    assert yaml.safe_load((run / "config.yaml").read_text())["train"]["seed"] == seed
+    ck = load_checkpoint(run / "ckpt" / "latest.pt")
+    assert ck["config"]["train"]["seed"] == seed and ck["update"] == got[-1]
+    assert (run / ".lock").read_text() == ""  # released
+
+    # Two resumes started together: one refused, the other continues the run.
+    cmds = [["--resume", "--run-dir", str(run), "--frames", str(LONG)] for _ in range(2)]
+    race(cmds, run)
+    got2 = updates(run / "metrics.jsonl")
+    assert got2 == list(range(1, len(got2) + 1)) and len(got2) > len(got)
+    assert not list((run / "ckpt").glob(".*.tmp-*"))
+    assert load_checkpoint(run / "ckpt" / "latest.pt")["update"] == got2[-1]
+
+
+def test_stale_lock_of_a_dead_process_is_named_and_taken_over(tmp_path, capsys):
+    """Failed before #34: no lock at all, so nothing was detected or named."""
+    from savn.train import Trainer
+
+    gone = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    )
+    dead = int(gone.stdout)
+    run = tmp_path / "run"
+    run.mkdir()
+    rec = {"pid": dead, "host": socket.gethostname(), "started": "x", "command": "savn train Z"}
+    (run / ".lock").write_text(json.dumps(rec))
+    capsys.readouterr()
+    t = Trainer(load_config(tiny_train()), run, progress=False)
+    out = capsys.readouterr().out
+    assert f"stale lock of pid {dead} on host" in out and "which has exited" in out, out
+    assert "savn train Z" in out
+    assert json.loads((run / ".lock").read_text())["pid"] == os.getpid()
+    t.close()
+    assert (run / ".lock").read_text() == ""
+
+
+def _train(args, capsys) -> tuple[int, str]:
+    capsys.readouterr()
+    rc = main(["train", "--no-progress", *args])
+    cap = capsys.readouterr()
+    return rc, cap.out + cap.err
+
+
+def test_resume_refuses_flags_and_config_edits_that_change_what_ran(tmp_path, capsys):
+    """Failed before #34: every one of these resumes exited 0, the flags and edits ignored."""
+    cfg = tiny_yaml(tmp_path, train={"frames": 2 * FRAMES_PER_UPDATE})
+    run = tmp_path / "run"
+    rc, out = _train(["--config", cfg, "--run-dir", str(run)], capsys)
+    assert rc == 0, out
+    resume = ["--resume", "--run-dir", str(run)]
+    cases = [
+        (["--seed", "99"], ["train.seed: ran with 0, asked 99"]),
+        (["--device", "cuda"], ["train.device: ran with 'cpu', asked 'cuda'"]),
+        (["--setting", "3-unheard"], ["env.episode.num_sources", "sounds.split"]),
+        (["--agent", "disentangler"], ["model.agent"]),
+        (["--set", "ppo.lr=0.1"], ["ppo.lr: ran with 0.00025, asked 0.1"]),
+        (["--set", "bogus.key=1"], ["config `bogus`: unknown key"]),
+        (["--config", str(tmp_path / "nonexistent.yaml")], ["nonexistent.yaml: not found"]),
+    ]
+    config_yaml = (run / "config.yaml").read_text()
+    for flags, names in cases:
+        rc, out = _train([*resume, *flags], capsys)
+        assert rc == 1, (flags, out)
+        for n in names:
+            assert n in out, (flags, out)
+    # An edit of config.yaml that changes what ran.
+    d = yaml.safe_load(config_yaml)
+    d["ppo"]["lr"] = 0.5
+    d["model"]["hidden_size"] = 32
+    (run / "config.yaml").write_text(yaml.safe_dump(d))
+    rc, out = _train(resume, capsys)
+    assert rc == 1 and "config.yaml" in out and "ppo.lr" in out and "model.hidden_size" in out
+    (run / "config.yaml").write_text(config_yaml)
+    # Another agent's checkpoint copied into the run directory.
+    other = tmp_path / "other"
+    rc, out = _train(["--config", cfg, "--run-dir", str(other), "--agent", "disentangler"], capsys)
+    assert rc == 0, out
+    shutil.copy(run / "ckpt" / "latest.pt", tmp_path / "mine.pt")
+    shutil.copy(other / "ckpt" / "latest.pt", run / "ckpt" / "latest.pt")
+    rc, out = _train(resume, capsys)
+    assert rc == 1 and "model.agent: ran with 'disentangler', asked 'avnav-label'" in out, out
+    shutil.copy(tmp_path / "mine.pt", run / "ckpt" / "latest.pt")
+    assert updates(run / "metrics.jsonl") == [1, 2]  # nothing was run by the refused resumes
+    # What a resume may change: budget, cadence, threads (with the run's own config file).
+    more = ["--frames", str(4 * FRAMES_PER_UPDATE), "--set", "train.checkpoint_every=2"]
+    rc, out = _train([*resume, "--config", cfg, *more, "--set", "train.torch_threads=1"], capsys)
+    assert rc == 0, out
+    assert updates(run / "metrics.jsonl") == [1, 2, 3, 4]
+    rec = yaml.safe_load((run / "config.yaml").read_text())["train"]
+    assert rec["frames"] == 4 * FRAMES_PER_UPDATE and rec["checkpoint_every"] == 2
+    assert load_checkpoint(run / "ckpt" / "latest.pt")["config"]["train"]["frames"] == 64
+
+
+@pytest.mark.parametrize("checkpoint_every", [1, 0])
+def test_a_run_failed_on_a_field_only_validation_read_resumes_repaired(
+    tmp_path, capsys, checkpoint_every
+):
+    """train.eval_episodes past the dataset limit fails at the first validation only. Failed
+    before #34: the resume ignored the repaired --set (and failed again), and with no checkpoint
+    yet the run could be neither resumed nor started again in its directory."""
+    cfg = tiny_yaml(tmp_path, train={"frames": 4 * FRAMES_PER_UPDATE})
+    run = tmp_path / "run"
+    bad = ["--set", "train.eval_every=2", "--set", "train.eval_episodes=3000000"]
+    bad += ["--set", f"train.checkpoint_every={checkpoint_every}"]
+    rc, out = _train(["--config", cfg, "--run-dir", str(run), *bad], capsys)
+    assert rc == 1 and "expected an integer in 1..=2000000, got 3000000" in out, out
+    assert updates(run / "metrics.jsonl") == [1, 2]
+    rc, out = _train(["--resume", "--run-dir", str(run), "--set", "train.eval_episodes=2"], capsys)
+    assert rc == 0, out
+    if not checkpoint_every:
+        assert "no checkpoint yet; the run starts again from update 0" in out
+    assert updates(run / "metrics.jsonl") == [1, 2, 3, 4]
+    assert updates(run / "eval.jsonl") == [2, 4]
+    assert yaml.safe_load((run / "config.yaml").read_text())["train"]["eval_episodes"] == 2
+
+
+def test_resume_changeable_fields_are_listed_in_help_and_limits(capsys):
+    """Failed before #34 (no such list)."""
+    from savn.resume import CHANGEABLE
+
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    helptext = " ".join(capsys.readouterr().out.split())
+    limits = (ROOT / "docs" / "limits.md").read_text()
+    for k in CHANGEABLE:
+        assert k in helptext and f"`{k}`" in limits, k
+
+
+@pytest.mark.parametrize(
+    "override, field",
+    [
+        ("ppo.lr=.inf", "ppo.lr"),
+        ("ppo.entropy_coef=.inf", "ppo.entropy_coef"),
+        ("model.alpha=.inf", "model.alpha"),
+        ("ppo.value_coef=.nan", "ppo.value_coef"),
+        ("train.max_minutes=-.inf", "train.max_minutes"),
+    ],
+)
+def test_non_finite_config_values_are_named(override, field):
+    """Failed before #34: an inf lr, entropy_coef or alpha was accepted (failing later with no
+    field named); nan and -inf were refused but not as non-finite."""
+    from savn import ConfigError
+
+    with pytest.raises(ConfigError, match=rf"config `{field}`: expected a finite number"):
+        load_config(None, [override])
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("ppo: []\n", r"config `ppo`: expected a mapping \(a section\), got list"),
+        ("model: null\n", r"config `model`: expected a mapping \(a section\), got null"),
+        ("env: null\n", r"config `env`: expected a mapping \(a section\), got null"),
+        ("run_dir: [1, 2]\n", r"config `run_dir`: expected a string"),
+        ("train: {eval_every: 5, eval_episodes: 0}\n", r"config `train.eval_episodes`"),
+    ],
+)
+def test_section_types_are_exact(tmp_path, text, match):
+    """Failed before #34: `ppo: []` and `model: null` were taken as {}, `run_dir: [1, 2]`
+    named a folder `[1, 2]`, eval_episodes 0 with validation on failed at the first validation."""
+    from savn import ConfigError
+
+    p = tmp_path / "c.yaml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        load_config(p)
+
+
+def test_yaml_alias_bomb_is_refused_before_expansion(tmp_path):
+    """Nine levels of ten aliases: 10^9 values from ~1 KB. Failed before #34: PyYAML expanded
+    it (tens of seconds and gigabytes, then a MemoryError whose message formats the value)."""
+    from savn import ConfigError
+
+    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x, x]"]
+    for i in range(1, 10):
+        lines.append(f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]")
+    lines.append("run_dir: *a9")
+    p = tmp_path / "bomb.yaml"
+    p.write_text("\n".join(lines) + "\n")
+    assert p.stat().st_size < 1500
+    t0 = time.perf_counter()
+    with pytest.raises(ConfigError, match="alias bomb") as e:
+        load_config(p)
+    assert time.perf_counter() - t0 < 5.0  # counted, not expanded (a few ms here)
+    assert len(str(e.value)) < 400
+    # The same bound on a --set value; a recursive alias is refused too.
+    with pytest.raises(ConfigError, match="alias bomb"):
+        load_config(None, ["run_dir=" + "{" + ", ".join(lines).replace(": ", ": ") + "}"])
+    p.write_text("run_dir: &r [*r]\n")
+    with pytest.raises(ConfigError, match="refers to itself"):
+        load_config(p)
