@@ -38,8 +38,8 @@ $(BUILD_STAMP): $(DEPS_STAMP) $(RUST_SRC)
 run: setup ## set up, train avnav-label briefly and evaluate it (quickstart)
 	rm -rf runs/quickstart/train
 	$(VENV)/bin/savn train --config configs/quickstart.yaml --run-dir runs/quickstart/train
-	$(VENV)/bin/savn eval --checkpoint runs/quickstart/train --split val --json runs/quickstart/eval/avnav-label.json
-	$(VENV)/bin/savn eval --config configs/quickstart.yaml --agent random-perfect-stop --split val --json runs/quickstart/eval/random-perfect-stop.json
+	$(VENV)/bin/savn eval --checkpoint runs/quickstart/train --split val
+	$(VENV)/bin/savn eval --config configs/quickstart.yaml --agent random-perfect-stop --split val
 
 # Lint needs only ruff (and cargo): no torch, no build of the extension.
 $(LINT_STAMP): pyproject.toml scripts/deps.py

@@ -295,3 +295,108 @@ def test_yaml_alias_bomb_is_refused_before_expansion(tmp_path):
     p.write_text("run_dir: &r [*r]\n")
     with pytest.raises(ConfigError, match="refers to itself"):
         load_config(p)
+
+
+def _eval(args, capsys) -> tuple[int, str]:
+    capsys.readouterr()
+    rc = main(["eval", "--no-progress", "--split", "val", "--episodes", "2", "--envs", "2", *args])
+    cap = capsys.readouterr()
+    return rc, cap.out + cap.err
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    """Two tiny trained runs (seeds 0 and 1), one update each."""
+    d = tmp_path_factory.mktemp("runs")
+    cfg = d / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(tiny_train(train={"frames": FRAMES_PER_UPDATE})))
+    for name, seed in (("a", 0), ("b", 1)):
+        args = ["train", "--no-progress", "--config", str(cfg), "--run-dir", str(d / name)]
+        assert main([*args, "--seed", str(seed)]) == 0
+    return d
+
+
+def test_eval_writes_beside_the_run_and_never_replaces_another_summary(
+    two_runs, tmp_path, capsys, monkeypatch
+):
+    """Failed before #34: both summaries went to <cwd>/runs/default/eval/avnav-label-val.json,
+    the second replacing the first (rc 0), and no summary named its checkpoint's hash."""
+    import hashlib
+
+    monkeypatch.chdir(tmp_path)
+    a, b = two_runs / "a", two_runs / "b"
+    name = "avnav-label-val-2src-heard-synth.json"
+    for run in (a, b):
+        rc, out = _eval(["--checkpoint", str(run)], capsys)
+        assert rc == 0, out
+    assert not (tmp_path / "runs").exists()  # nothing outside the runs
+    sa = json.loads((a / "eval" / name).read_text())
+    sb = json.loads((b / "eval" / name).read_text())
+    sha = hashlib.sha256((a / "ckpt" / "latest.pt").read_bytes()).hexdigest()
+    assert sa["checkpoint_sha256"] == sha != sb["checkpoint_sha256"]
+    assert sa["settings"]["train"]["seed"] == 0 and sb["settings"]["train"]["seed"] == 1
+    assert sa["dataset"] == sb["dataset"] and sa["dataset_key"]["split"] == "val"
+    assert (a / "eval" / name.replace(".json", ".jsonl")).is_file()
+    # A checkpoint file: the summary lands next to it.
+    rc, out = _eval(["--checkpoint", str(a / "ckpt" / "latest.pt")], capsys)
+    assert rc == 0 and (a / "ckpt" / f"latest.{name}").is_file(), out
+    # One --json path for two checkpoints: the second refused, then replaced with --force.
+    rc, out = _eval(["--checkpoint", str(a), "--json", "s.json"], capsys)
+    assert rc == 0, out
+    before = (tmp_path / "s.json").read_text()
+    rc, out = _eval(["--checkpoint", str(b), "--json", "s.json"], capsys)
+    assert rc == 1 and "holds an evaluation of another checkpoint" in out, out
+    assert "checkpoint_sha256" in out and "settings train.seed" in out, out
+    assert (tmp_path / "s.json").read_text() == before
+    rc, out = _eval(["--checkpoint", str(a), "--json", "s.json", "--episodes", "3"], capsys)
+    assert rc == 1 and "episodes: 2 there, 3 here" in out, out
+    rc, out = _eval(["--checkpoint", str(b), "--json", "s.json", "--force"], capsys)
+    assert rc == 0, out
+    assert (
+        json.loads((tmp_path / "s.json").read_text())["checkpoint_sha256"]
+        == sb["checkpoint_sha256"]
+    )
+    # The same evaluation again replaces its own summary.
+    rc, out = _eval(["--checkpoint", str(a)], capsys)
+    assert rc == 0, out
+
+
+def test_checkpoint_sounds_are_checked_against_the_evaluation(two_runs, tmp_path, capsys):
+    """Failed before #34: an agent trained on the heard split (or on another bank) evaluated as
+    unheard (or on this bank) with rc 0."""
+    a = str(two_runs / "a")
+    out_json = str(tmp_path / "x.json")
+    rc, out = _eval(["--checkpoint", a, "--sounds", "unheard", "--json", out_json], capsys)
+    assert rc == 1 and "trained with sounds.split 'heard'" in out, out
+    rc, out = _eval(["--checkpoint", a, "--set", "sounds.seed=5", "--json", out_json], capsys)
+    assert rc == 1 and "trained on the sound bank 'synth'" in out, out
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_eval_set_cache_is_keyed_by_every_field_of_its_content(tmp_path, capsys):
+    """Failed before #34: sounds.seed and env.episode.min_spacing were not in the cache's name
+    and nothing was checked on load, so another config's episodes were replayed."""
+    import gzip
+
+    from savn import episodes as datasets
+    from savn.evaluate import eval_dataset
+
+    base = load_config(tiny_train())
+    paths = {}
+    for label, over in [
+        ("base", []),
+        ("sounds.seed", ["sounds.seed=5"]),
+        ("min_spacing", ["env.episode.min_spacing=2.5"]),
+        ("scenes.kinds", ["env.scenes.kinds=[hotel]"]),
+    ]:
+        cfg = load_config(tiny_train(), over)
+        paths[label] = eval_dataset(cfg, "val", 3, 0, tmp_path)
+    assert len(set(paths.values())) == len(paths), paths
+    assert datasets.load(paths["min_spacing"])["min_spacing"] == 2.5
+    # A cached file whose content is another config's is noticed on load and replaced.
+    good = paths["base"].read_bytes()
+    paths["base"].write_bytes(paths["min_spacing"].read_bytes())
+    capsys.readouterr()
+    assert eval_dataset(base, "val", 3, 0, tmp_path) == paths["base"]
+    assert "min_spacing 2.5 (want 1.5)" in capsys.readouterr().out
+    assert gzip.decompress(paths["base"].read_bytes()) == gzip.decompress(good)

@@ -62,19 +62,121 @@ class AgentRunner:
         return torch.multinomial(probs, 1, generator=self.generator).squeeze(-1).numpy()
 
 
-def eval_dataset(cfg: Config, split: str, episodes: int, seed: int, out_dir) -> Path:
-    """The evaluation dataset of (config, split, episodes, seed), generated once."""
-    from savn import episodes as datasets
+_BANK_IDS: dict = {}
 
+
+def bank_identity(cfg: Config) -> dict:
+    """What identifies the configured sound bank's content: its name, classes and a SHA-256 of
+    its clips, class ids and clip ids with their unheard splits (computed once per process)."""
+    import hashlib
+    import json
+
+    from savn.envs import sound_inputs
+
+    key = (cfg.sounds.bank, cfg.sounds.path, cfg.sounds.seed)
+    if key not in _BANK_IDS:
+        bank = sound_inputs(cfg, "train")[0]
+        h = hashlib.sha256()
+        h.update(json.dumps([bank.name, list(bank.classes)]).encode())
+        h.update(np.ascontiguousarray(bank.class_ids, dtype=np.int64).tobytes())
+        h.update(json.dumps([[m.get("id"), m.get("split")] for m in bank.meta]).encode())
+        h.update(np.ascontiguousarray(bank.clips).tobytes())
+        _BANK_IDS[key] = {
+            "name": bank.name,
+            "classes": list(bank.classes),
+            "sha256": h.hexdigest(),
+        }
+    return dict(_BANK_IDS[key])
+
+
+# Env fields that do not change which episodes a dataset holds (sensors, rendering, audio
+# tracing, threads, the env's own split and order: the dataset's split is its own argument).
+_NOT_EPISODE_FIELDS = ("num_threads", "sensors", "vision", "audio", "split", "episode_order")
+
+
+def dataset_key(cfg: Config, split: str, episodes: int, seed: int) -> dict:
+    """Every input that changes the content of the evaluation set of (config, split,
+    episodes, seed): the env section resolved over the core's defaults (scenes, navigation,
+    episode rules such as `episode.min_spacing`, ...), the sound bank's identity, its split and
+    seed. `hash` is a SHA-256 of the rest."""
+    import hashlib
+    import json
+
+    from savn.config import default_env
+    from savn.resume import _deep_merge
+
+    env = _deep_merge(default_env(), cfg.env)
+    for k in _NOT_EPISODE_FIELDS:
+        env.pop(k, None)
+    key = {
+        "split": split,
+        "episodes": int(episodes),
+        "seed": int(seed),
+        "env": env,
+        "sounds": {
+            "bank": bank_identity(cfg)["sha256"],
+            "name": cfg.sounds.bank,
+            "split": cfg.sounds.split,
+            "seed": cfg.sounds.seed,
+        },
+    }
+    text = json.dumps(key, sort_keys=True, default=str)
+    return {**key, "hash": hashlib.sha256(text.encode()).hexdigest()}
+
+
+def eval_dataset(cfg: Config, split: str, episodes: int, seed: int, out_dir) -> Path:
+    """The evaluation dataset of (config, split, episodes, seed), generated once and named by
+    the hash of everything that changes its content (`dataset_key`); a cached file is used
+    only when its recorded key and its header match, else generated again."""
+    import json
+
+    from savn import episodes as datasets
+    from savn.fileio import write_json
+
+    key = dataset_key(cfg, split, episodes, seed)
     sources = env_value(cfg, "episode.num_sources")
-    name = (
-        f"{split}-{episodes}x{sources}-seed{seed}-scenes{env_value(cfg, 'scenes.seed')}"
-        f"-{cfg.sounds.bank}-{cfg.sounds.split}.json.gz"
-    )
+    name = f"{split}-{episodes}x{sources}-seed{seed}-{key['hash'][:16]}.json.gz"
     path = Path(out_dir) / name
+    side = path.with_name(name + ".key.json")
     if path.is_file():
-        return path
+        why = None
+        try:
+            recorded = json.loads(side.read_text())
+        except (OSError, json.JSONDecodeError):
+            recorded = None
+        if recorded != json.loads(json.dumps(key, default=str)):
+            why = f"its key file {side.name} is missing or differs"
+        else:
+            try:
+                head = datasets.load(path)
+                got = {
+                    "split": head.get("split"),
+                    "num_sources": head.get("num_sources"),
+                    "sound_bank": head.get("sound_bank"),
+                    "sound_split": head.get("sound_split"),
+                    "seed": head.get("seed"),
+                    "min_spacing": head.get("min_spacing"),
+                    "episodes": len(head.get("episodes", [])),
+                }
+                want = {
+                    "split": split,
+                    "num_sources": sources,
+                    "sound_bank": bank_identity(cfg)["name"],
+                    "sound_split": cfg.sounds.split,
+                    "seed": seed,
+                    "min_spacing": env_value(cfg, "episode.min_spacing"),
+                    "episodes": episodes,
+                }
+                bad = [f"{k} {got[k]!r} (want {want[k]!r})" for k in want if got[k] != want[k]]
+                if bad:
+                    why = "its header says " + ", ".join(bad)
+            except Exception as e:  # a damaged cache: named, then replaced
+                why = f"it cannot be read ({e})"
+        if why is None:
+            return path
+        print(f"savn: note: evaluation set {path}: {why}; generating it again")
     datasets.generate(cfg, split, episodes, seed, path)
+    write_json(side, key)
     return path
 
 

@@ -145,6 +145,13 @@ def agent_from_checkpoint(path, device="cpu"):
             f"checkpoint {p}: weights do not fit agent {ck['agent']}: {e}"
         ) from None
     agent.to(device)
+    # What `savn eval` checks against its own evaluation (savn.commands.train).
+    agent.checkpoint_path = p
+    agent.checkpoint_info = {
+        "classes": ck.get("classes"),
+        "sounds": ck.get("sounds"),
+        "obs_shapes": ck["obs_shapes"],
+    }
     return agent, cfg
 
 
@@ -160,6 +167,14 @@ def _take_run_lock(run_dir: Path):
     if lock.stale:
         print(f"savn: note: {lock.stale}")
     return lock
+
+
+def _sounds_identity(cfg: Config) -> dict:
+    """The sound bank and split a checkpoint was trained on (checked by `savn eval`)."""
+    from savn.evaluate import bank_identity
+
+    b = bank_identity(cfg)
+    return {"bank": b["name"], "bank_sha256": b["sha256"], "split": cfg.sounds.split}
 
 
 class Trainer:
@@ -415,6 +430,7 @@ class Trainer:
             "obs_shapes": self.shapes,
             "num_classes": len(self.env.classes),
             "classes": list(self.env.classes),
+            "sounds": _sounds_identity(self.cfg),
             "extractor_meta": ext.meta() if ext is not None else None,
             "model": self.agent.state_dict(),
             "update": self.update,

@@ -89,7 +89,18 @@ def register(groups) -> None:
     p.add_argument("--greedy", action="store_true", help="argmax actions (default: sampled)")
     p.add_argument("--envs", type=positive_int, default=None, help="parallel envs (eval.num_envs)")
     p.add_argument("--device", default="auto")
-    p.add_argument("--json", default=None, help="summary JSON path")
+    p.add_argument(
+        "--json",
+        default=None,
+        help="summary JSON path (default: beside what is evaluated: RUN/eval/AGENT-SPLIT-"
+        "NSRC-SOUNDS-BANK[-greedy].json for a run directory, CKPT.AGENT-SPLIT-...json next to "
+        "a checkpoint file, RUN_DIR/eval/... of the config for a baseline)",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace a summary of another checkpoint or other settings at that path",
+    )
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_eval)
 
@@ -230,17 +241,127 @@ def eval_config(args):
         agent, run_cfg = agent_from_checkpoint(args.checkpoint, device)
         base = args.config if args.config else run_cfg
         cfg = load_config(base, [*extra, *args.overrides])
-        if not args.config:
-            # The run's sensors and model are what the agent needs.
-            cfg.env["sensors"] = run_cfg.env.get("sensors", cfg.env.get("sensors"))
+        # The run's sensors are what the agent reads (with --config too: one it lacks would
+        # be a KeyError at the first step).
+        sensors = list(cfg.env.get("sensors") or [])
+        for x in run_cfg.env.get("sensors") or []:
+            if x not in sensors:
+                sensors.append(x)
+        if sensors:
+            cfg.env["sensors"] = sensors
     else:
         cfg = config_from_args(args, extra)
         agent = BASELINES[args.agent](cfg.eval.seed if args.seed is None else args.seed)
     return cfg, agent, device
 
 
+def _summary_path(args, cfg, name: str, split: str) -> Path:
+    """Where a summary goes without --json: beside what is evaluated."""
+    from savn.config import env_value
+
+    bank = Path(str(cfg.sounds.bank)).name or "bank"
+    tag = f"{name}-{split}-{env_value(cfg, 'episode.num_sources')}src-{cfg.sounds.split}-{bank}"
+    tag += "-greedy" if args.greedy else ""
+    if args.checkpoint:
+        p = Path(args.checkpoint)
+        if p.is_dir():
+            return p / "eval" / f"{tag}.json"
+        return p.with_name(f"{p.stem}.{tag}.json")
+    return Path(cfg.run_dir) / "eval" / f"{tag}.json"
+
+
+def _file_sha256(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+IDENTITY = ("agent", "checkpoint_sha256", "split", "seed", "episodes", "greedy", "num_envs")
+
+
+def _check_overwrite(path: Path, identity: dict, force: bool) -> None:
+    """Refuses to replace a summary of another checkpoint or settings (unless `force`)."""
+    from savn import SavnError
+
+    if force or not path.exists():
+        return
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        old = None
+    if not isinstance(old, dict):
+        diff = ["it is not a readable summary"]
+    else:
+        from savn.resume import _flat
+
+        diff = []
+        for k, v in identity.items():
+            was = old.get(k, "<absent>")
+            if was == v:
+                continue
+            if k == "settings" and isinstance(was, dict):
+                a, b = _flat(was), _flat(v)
+                keys = sorted(x for x in set(a) | set(b) if a.get(x) != b.get(x))
+                diff.append("settings " + ", ".join(keys))
+            else:
+                diff.append(f"{k}: {was!r} there, {v!r} here")
+    if diff:
+        raise SavnError(
+            f"{path}: holds an evaluation of another checkpoint or other settings ("
+            + "; ".join(diff)[:2000]
+            + "); pass --force to replace it or --json for another path"
+        )
+
+
+def _check_checkpoint_fits(agent, cfg, env) -> None:
+    """A checkpoint's classes, sound bank, sound split and observation shapes against the
+    evaluation's (a clear error instead of a wrong result or a torch traceback)."""
+    from savn import ConfigError
+    from savn.evaluate import bank_identity
+
+    info = getattr(agent, "checkpoint_info", None)
+    if info is None:
+        return
+    where = f"checkpoint {agent.checkpoint_path}"
+    if info.get("classes") is not None and list(info["classes"]) != list(env.classes):
+        raise ConfigError(
+            f"{where}: trained on the classes {info['classes']}, but this evaluation's sound "
+            f"bank has {list(env.classes)} (sounds.bank / sounds.path)"
+        )
+    snd = info.get("sounds")
+    if snd:
+        b = bank_identity(cfg)
+        if snd.get("bank_sha256") != b["sha256"]:
+            raise ConfigError(
+                f"{where}: trained on the sound bank {snd.get('bank')!r} (sha256 "
+                f"{str(snd.get('bank_sha256'))[:12]}...), this evaluation plays {b['name']!r} "
+                f"(sha256 {b['sha256'][:12]}...): set sounds.bank / sounds.path / sounds.seed "
+                "as in training"
+            )
+        if snd.get("split") != cfg.sounds.split:
+            raise ConfigError(
+                f"{where}: trained with sounds.split {snd.get('split')!r}, this evaluation "
+                f"says {cfg.sounds.split!r} (--sounds / --setting): an agent trained on "
+                "heard clips has heard every clip, one trained on unheard has not"
+            )
+    from savn.train import obs_shapes
+
+    have = obs_shapes(env)
+    for k, shape in (info.get("obs_shapes") or {}).items():
+        if k in have and tuple(have[k]) != tuple(shape):
+            raise ConfigError(
+                f"{where}: trained on `{k}` observations of shape {list(shape)}, this "
+                f"evaluation's config gives {list(have[k])} (env.vision / env.audio as in "
+                "training)"
+            )
+
+
 def cmd_eval(args) -> int:
-    from savn.evaluate import eval_env, evaluate
+    from savn.evaluate import dataset_key, eval_env, evaluate
     from savn.fileio import write_json
 
     cfg, agent, device = eval_config(args)
@@ -252,10 +373,27 @@ def cmd_eval(args) -> int:
 
         raise ConfigError(f"--episodes: expected a positive number, got {episodes}")
     name = agent.name
-    out_json = Path(args.json) if args.json else Path(cfg.run_dir) / "eval" / f"{name}-{split}.json"
-    env = eval_env(
-        cfg, split, episodes, seed, args.envs or cfg.eval.num_envs, Path(cfg.run_dir) / "episodes"
-    )
+    out_json = Path(args.json) if args.json else _summary_path(args, cfg, name, split)
+    ckpt = getattr(agent, "checkpoint_path", None)
+    num_envs = min(args.envs or cfg.eval.num_envs, episodes)
+    key = dataset_key(cfg, split, episodes, seed)
+    identity = {
+        "agent": name,
+        "checkpoint_sha256": _file_sha256(ckpt) if ckpt is not None else None,
+        "split": split,
+        "seed": seed,
+        "episodes": episodes,
+        "greedy": bool(args.greedy),
+        "num_envs": num_envs,
+        "dataset": key["hash"],
+        "settings": json.loads(json.dumps(cfg.to_dict())),
+    }
+    _check_overwrite(out_json, identity, args.force)
+    data_dir = Path(cfg.run_dir) / "episodes"
+    if args.checkpoint and Path(args.checkpoint).is_dir():
+        data_dir = Path(args.checkpoint) / "episodes"
+    env = eval_env(cfg, split, episodes, seed, num_envs, data_dir)
+    _check_checkpoint_fits(agent, cfg, env)
     t0 = time.perf_counter()
     s = evaluate(
         agent,
@@ -273,6 +411,7 @@ def cmd_eval(args) -> int:
         agent=name,
         privileged=bool(agent.privileged),
         checkpoint=args.checkpoint,
+        checkpoint_file=None if ckpt is None else str(ckpt),
         split=split,
         seed=seed,
         greedy=bool(args.greedy),
@@ -280,6 +419,9 @@ def cmd_eval(args) -> int:
         sounds={"bank": cfg.sounds.bank, "split": cfg.sounds.split},
         seconds=time.perf_counter() - t0,
     )
+    s.update(identity)
+    s["episodes"] = int(s["episodes"])
+    s["dataset_key"] = {k: v for k, v in key.items() if k != "hash"}
     write_json(out_json, s)
     tag = " [privileged]" if agent.privileged else ""
     print(
