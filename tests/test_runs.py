@@ -400,3 +400,41 @@ def test_eval_set_cache_is_keyed_by_every_field_of_its_content(tmp_path, capsys)
     assert eval_dataset(base, "val", 3, 0, tmp_path) == paths["base"]
     assert "min_spacing 2.5 (want 1.5)" in capsys.readouterr().out
     assert gzip.decompress(paths["base"].read_bytes()) == gzip.decompress(good)
+
+
+def test_non_finite_update_stops_the_run_at_that_update_keeping_the_last_checkpoint(tmp_path):
+    """Failed before #34: with ppo.value_coef at 1e38 the run went on with inf gradient norms
+    and NaN weights, saving them as its latest checkpoint."""
+    from savn.train import Trainer, TrainingDiverged
+
+    t = Trainer(load_config(tiny_train(train={"frames": 64})), tmp_path / "run", progress=False)
+    t.run(max_updates=2)
+    good = load_checkpoint(tmp_path / "run" / "ckpt" / "latest.pt")
+    assert good["update"] == 2
+    t.cfg.ppo.value_coef = 1e38  # the PPO reads its coefficients from the run's config
+    with pytest.raises(TrainingDiverged, match=r"update 3: non-finite .*grad_norm") as e:
+        t.run()
+    assert "ppo.value_coef = 1e+38" in str(e.value) and "latest.pt is kept" in str(e.value)
+    after = load_checkpoint(tmp_path / "run" / "ckpt" / "latest.pt")
+    assert after["update"] == 2
+    for k, v in good["model"].items():
+        assert (after["model"][k] == v).all(), k
+    assert updates(tmp_path / "run" / "metrics.jsonl") == [1, 2]
+    t.close()
+
+
+def test_non_finite_observations_stop_the_run_naming_them(tmp_path):
+    """A bank scaled by 1e30 (finite clips) gives inf spectrograms. Failed before #34: a
+    torch multinomial RuntimeError with nothing named."""
+    from savn.sounds import synth_bank
+    from savn.sounds.bank import Bank
+    from savn.train import Trainer, TrainingDiverged
+
+    b = synth_bank(per_class=2)
+    loud = Bank(b.clips * 1e30, b.class_ids, b.classes, b.meta, name="loud")
+    loud.save(tmp_path / "loud")
+    cfg = load_config(tiny_train(sounds={"bank": str(tmp_path / "loud")}))
+    t = Trainer(cfg, tmp_path / "run", progress=False)
+    with pytest.raises(TrainingDiverged, match=r"update 1: non-finite observation\(s\) audio"):
+        t.train_update()
+    t.close()

@@ -169,6 +169,73 @@ def _take_run_lock(run_dir: Path):
     return lock
 
 
+class TrainingDiverged(ConfigError):
+    """A non-finite loss, gradient norm, parameter or observation: the run stops at that
+    update, its last good checkpoint kept."""
+
+
+# The config field that scales each PPO statistic (named when it goes non-finite).
+_STAT_FIELDS = {
+    "value_loss": "ppo.value_coef",
+    "entropy": "ppo.entropy_coef",
+    "stop_loss": "ppo.stop_coef",
+    "goal_loss": "model.goal_coef",
+    "disentangle": "model.alpha",
+    "grad_norm": "ppo.max_grad_norm / ppo.lr",
+}
+
+
+def _check_finite_update(trainer, stats: dict) -> None:
+    """TrainingDiverged naming the non-finite statistics of an update (and the fields that
+    scale them) or the parameters it made non-finite."""
+    bad = [k for k, v in stats.items() if not math.isfinite(float(v))]
+    params = [n for n, p in trainer.agent.named_parameters() if not torch.isfinite(p).all()]
+    if not bad and not params:
+        return
+    what = [
+        f"{k} = {stats[k]}" + (f" ({_STAT_FIELDS[k]})" if k in _STAT_FIELDS else "") for k in bad
+    ]
+    if params:
+        what.append(f"parameters {', '.join(params[:5])}{' ...' if len(params) > 5 else ''}")
+    c = trainer.cfg
+    coefs = {
+        "ppo.value_coef": c.ppo.value_coef,
+        "ppo.entropy_coef": c.ppo.entropy_coef,
+        "ppo.stop_coef": c.ppo.stop_coef,
+        "model.alpha": c.model.alpha,
+        "model.goal_coef": c.model.goal_coef,
+        "ppo.lr": c.ppo.lr,
+    }
+    big = ", ".join(f"{k} = {v:g}" for k, v in sorted(coefs.items(), key=lambda kv: -kv[1]))
+    raise TrainingDiverged(
+        f"update {trainer.update + 1}: non-finite {'; '.join(what)} (the loss's scales, largest "
+        f"first: {big}): the run stops here; {_last_good(trainer)}, nothing of this update saved"
+    )
+
+
+def _last_good(trainer) -> str:
+    p = trainer.run_dir / "ckpt" / "latest.pt"
+    return f"its last good checkpoint {p} is kept" if p.exists() else "no checkpoint was written"
+
+
+def _check_finite_inputs(trainer, x: dict, logp) -> None:
+    """Before sampling from the policy: TrainingDiverged naming a non-finite observation (a
+    sound bank scaled too far, say) or non-finite action probabilities."""
+    if bool(torch.isfinite(logp).all()):
+        return
+    obs = [k for k, v in x.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    cause = (
+        f"observation(s) {', '.join(obs)} hold NaN or inf (the sound bank, sounds.*, and env "
+        "audio settings feed `audio`)"
+        if obs
+        else "action probabilities from finite observations (the weights went non-finite)"
+    )
+    raise TrainingDiverged(
+        f"update {trainer.update + 1}: non-finite {cause}: the run stops here; "
+        f"{_last_good(trainer)}"
+    )
+
+
 def _sounds_identity(cfg: Config) -> dict:
     """The sound bank and split a checkpoint was trained on (checked by `savn eval`)."""
     from savn.evaluate import bank_identity
@@ -525,6 +592,7 @@ class Trainer:
                 st.insert_obs(t, x, first, valid_t, on_t)
                 out = self.forward(x, self.hidden, first.view(1, n))
                 logp_all = torch.log_softmax(out.logits.float(), dim=-1)
+                _check_finite_inputs(self, x, logp_all)
                 action = torch.multinomial(logp_all.exp().cpu(), 1, generator=self.sample_gen)
                 logp = logp_all.gather(1, action.to(self.device)).squeeze(1)
             self.hidden = out.hidden
@@ -613,6 +681,7 @@ class Trainer:
         roll = self.collect()
         t1 = time.perf_counter()
         stats = self.ppo.update(self.storage, self.update, self.mb_gen)
+        _check_finite_update(self, stats)
         t2 = time.perf_counter()
         self.update += 1
         self.frames += self.frames_per_update
