@@ -438,3 +438,86 @@ def test_non_finite_observations_stop_the_run_naming_them(tmp_path):
     with pytest.raises(TrainingDiverged, match=r"update 1: non-finite observation\(s\) audio"):
         t.train_update()
     t.close()
+
+
+def _summary(path, agent="disentangler", spl=0.1, **extra):
+    d = {
+        "agent": agent,
+        "privileged": False,
+        "episodes": 10,
+        "spl": spl,
+        "success": 0.2,
+        "sna": 0.05,
+        "num_sources": 2,
+        "sounds": {"bank": "synth", "split": "heard"},
+        "split": "test",
+        "seed": 0,
+        "greedy": False,
+        **extra,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(d))
+    return path
+
+
+def test_table_groups_by_checkpoint_split_and_greedy_and_names_what_it_skips(tmp_path, capsys):
+    """Failed before #34: a truncated summary was skipped silently, `num_sources: null` was a
+    TypeError, one file passed twice or val + test + greedy summaries of one checkpoint were
+    averaged as seeds."""
+    from savn import table
+
+    e = tmp_path / "e"
+    _summary(e / "s0.json", checkpoint_sha256="aa", spl=0.1)
+    _summary(e / "s1.json", checkpoint_sha256="bb", spl=0.3)
+    (e / "cut.json").write_text(_summary(tmp_path / "x.json").read_text()[:40])
+    _summary(e / "nulls.json", num_sources=None)
+    rc = main(["table", str(e)])
+    err = capsys.readouterr().err
+    assert rc == 0
+    assert f"skipped {e / 'cut.json'}: not valid JSON" in err, err
+    assert f"skipped {e / 'nulls.json'}: field `num_sources`: expected a positive" in err, err
+    assert main(["table", str(e / "nulls.json")]) == 1
+    assert "field `num_sources`" in capsys.readouterr().err
+    # One file twice.
+    assert main(["table", str(e / "s0.json"), str(e / "s0.json")]) == 1
+    assert "given twice" in capsys.readouterr().err
+    # The same checkpoint evaluated on val, on test and greedily: three rows, none averaged.
+    f = tmp_path / "f"
+    _summary(f / "val.json", checkpoint_sha256="aa", split="val", spl=0.2)
+    _summary(f / "test.json", checkpoint_sha256="aa", split="test", spl=0.4)
+    _summary(f / "greedy.json", checkpoint_sha256="aa", greedy=True, spl=0.6)
+    agg = table.aggregate(table.collect([f]))
+    assert sorted(agg) == [
+        "disentangler [test, synth, greedy]",
+        "disentangler [test, synth, sampled]",
+        "disentangler [val, synth, sampled]",
+    ]
+    for row in agg.values():
+        assert row["2-heard"]["spl"][2] == 1  # one summary per cell
+    # Two evaluation seeds of one checkpoint are not two seeds of training.
+    _summary(f / "test-seed1.json", checkpoint_sha256="aa", split="test", seed=1, spl=0.5)
+    with pytest.raises(table.TableError, match="one checkpoint sha256 .aa. .* twice"):
+        table.aggregate(table.collect([f]))
+    # Two checkpoints (seeds of training) average.
+    agg = table.aggregate(table.collect([e / "s0.json", e / "s1.json"]))
+    m, sd, n = agg["disentangler"]["2-heard"]["spl"]
+    assert n == 2 and m == pytest.approx(20.0)
+
+
+def test_reproduce_does_not_count_an_empty_summary_as_done(tmp_path, capsys):
+    """Failed before #34: a baseline summary holding `{}` was "done" for `savn reproduce`
+    forever (and the table then failed on it)."""
+    cfg = tiny_yaml(tmp_path)
+    argv = ["reproduce", "--config", cfg, "--frames", "16", "--seeds", "1", "--settings"]
+    argv += ["2-heard", "--agents", "forward-perfect-stop", "--episodes", "2"]
+    argv += ["--out", str(tmp_path / "o"), "--no-progress"]
+    assert main(argv) == 0
+    (s,) = (tmp_path / "o" / "eval").rglob("forward-perfect-stop-seed0.json")
+    s.write_text("{}")
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert "already done" not in capsys.readouterr().out
+    from savn.table import valid_summary
+
+    assert valid_summary(json.loads(s.read_text()))
+    assert not valid_summary({}) and not valid_summary(None)

@@ -245,7 +245,9 @@ class Reproduction:
             train_frames = done["frames"]
             ckpt = rd / "ckpt" / ("best.pt" if (rd / "ckpt" / "best.pt").is_file() else "latest.pt")
             ag, cfg = agent_from_checkpoint(ckpt, device)
-        if old is not None and old.get("train_frames") == train_frames:
+        from savn.table import valid_summary
+
+        if valid_summary(old) and old.get("train_frames") == train_frames:
             return False
         split = cfg.eval.split
         t0 = time.perf_counter()

@@ -82,12 +82,29 @@ def read_summary(path: Path) -> dict:
         raise TableError(f"summary {path}: invalid JSON: {e}") from None
     if not isinstance(d, dict):
         raise TableError(f"summary {path}: expected a JSON object")
+    return check_summary(d, path)
+
+
+def _number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def check_summary(d: dict, path) -> dict:
+    """A summary dict checked field by field (TableError naming the file and the field), with
+    `setting` and `path` added."""
     for k in REQUIRED:
         if k not in d:
             raise TableError(f"summary {path}: missing field `{k}` (not a `savn eval` summary?)")
     for k in ("spl", "success", "sna"):
-        if not isinstance(d[k], int | float) or not 0.0 <= d[k] <= 1.0:
+        if not _number(d[k]) or not 0.0 <= d[k] <= 1.0:
             raise TableError(f"summary {path}: field `{k}`: expected a number in [0, 1]")
+    for k in ("num_sources", "episodes"):
+        if not _number(d[k]) or not float(d[k]).is_integer() or d[k] < 1:
+            raise TableError(
+                f"summary {path}: field `{k}`: expected a positive integer, got {d[k]!r}"
+            )
+    if not isinstance(d["agent"], str):
+        raise TableError(f"summary {path}: field `agent`: expected a string")
     split = d["sounds"].get("split") if isinstance(d["sounds"], dict) else None
     if split not in ("heard", "unheard"):
         raise TableError(f"summary {path}: field `sounds.split`: expected heard or unheard")
@@ -96,30 +113,84 @@ def read_summary(path: Path) -> dict:
     return d
 
 
-def collect(paths) -> list[dict]:
-    """Summaries from files and directories (searched recursively for `*.json`; in a
-    directory, JSON files that are not evaluation summaries, such as an extractor's
-    summary.json, are skipped; a file named explicitly must be one)."""
+def valid_summary(d) -> bool:
+    """Whether `d` is a complete evaluation summary (what `savn reproduce` may count as done)."""
+    if not isinstance(d, dict):
+        return False
+    try:
+        check_summary(dict(d), "-")
+    except TableError:
+        return False
+    return True
+
+
+def collect(paths, skipped: list | None = None) -> list[dict]:
+    """Summaries from files and directories (searched recursively for `*.json`). In a
+    directory, a JSON file that is not an evaluation summary (an extractor's summary.json),
+    is not valid JSON, or is an incomplete summary is skipped, with (path, why) appended to
+    `skipped`; a file named explicitly must be a valid summary. One file reached twice is an
+    error (it would be averaged twice)."""
     out = []
+    seen: dict[str, str] = {}
+
+    def add(f: Path, d: dict) -> None:
+        real = str(f.resolve())
+        if real in seen:
+            raise TableError(
+                f"summary {f}: given twice (also as {seen[real]}); it would be averaged twice"
+            )
+        seen[real] = str(f)
+        out.append(d)
+
     for p in paths:
         p = Path(p)
         if p.is_dir():
             for f in sorted(p.rglob("*.json")):
-                if f.name.startswith("."):
+                if f.name.startswith(".") or f.name.endswith(".key.json"):
                     continue
                 try:
                     d = json.loads(f.read_text())
-                except (json.JSONDecodeError, UnicodeDecodeError):
+                except (json.JSONDecodeError, UnicodeDecodeError) as e:
+                    if skipped is not None:
+                        skipped.append((str(f), f"not valid JSON ({e})"))
                     continue
-                if _is_summary(d):
-                    out.append(read_summary(f))
+                if not _is_summary(d):
+                    if skipped is not None:
+                        skipped.append((str(f), "not an evaluation summary"))
+                    continue
+                try:
+                    add(f, check_summary(d, f))
+                except TableError as e:
+                    if "given twice" in str(e):
+                        raise
+                    if skipped is not None:
+                        skipped.append((str(f), str(e).removeprefix(f"summary {f}: ")))
         elif p.is_file():
-            out.append(read_summary(p))
+            add(p, read_summary(p))
         else:
             raise FileNotFoundError(f"{p}: no such file or directory")
     if not out:
         raise TableError(f"no evaluation summaries under {', '.join(map(str, paths))}")
     return out
+
+
+def _variant(s: dict) -> tuple:
+    """What must agree within one cell besides agent and setting: split, bank, greedy."""
+    bank = s["sounds"].get("bank") if isinstance(s.get("sounds"), dict) else None
+    return (str(s.get("split", "?")), str(bank), bool(s.get("greedy", False)))
+
+
+def _member(s: dict) -> tuple:
+    """The checkpoint (or baseline seed) a summary evaluates: one member of a cell's mean."""
+    if s.get("checkpoint_sha256"):
+        return ("checkpoint sha256", s["checkpoint_sha256"])
+    if s.get("train_seed") is not None:
+        return ("train seed", s["train_seed"], s.get("checkpoint"))
+    if s.get("checkpoint"):
+        return ("checkpoint", s["checkpoint"])
+    if s.get("seed") is not None:
+        return ("baseline seed", s["seed"])
+    return ("file", s["path"])  # nothing identifies it: its own member
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:
@@ -133,9 +204,25 @@ def mean_std(values: list[float]) -> tuple[float, float]:
 
 def aggregate(summaries: list[dict]) -> dict:
     """{agent: {setting: {metric: (mean %, std %, n), "episodes": ..., "privileged": ...}}}."""
-    cells: dict = {}
+    variants: dict = {}
     for s in summaries:
-        cells.setdefault(s["agent"], {}).setdefault(s["setting"], []).append(s)
+        variants.setdefault(s["agent"], set()).add(_variant(s))
+    cells: dict = {}
+    members: dict = {}
+    for s in summaries:
+        row = s["agent"]
+        if len(variants[row]) > 1:  # one row per split / bank / greedy of the agent
+            split, bank, greedy = _variant(s)
+            row = f"{row} [{split}, {bank}, {'greedy' if greedy else 'sampled'}]"
+        key = (row, s["setting"], _member(s))
+        if key in members:
+            raise TableError(
+                f"summaries {members[key]} and {s['path']}: one {key[2][0]} "
+                f"({key[2][1]}) of {row} / {s['setting']} twice; a cell averages one summary "
+                "per checkpoint (seed), so pass one of them"
+            )
+        members[key] = s["path"]
+        cells.setdefault(row, {}).setdefault(s["setting"], []).append(s)
     out: dict = {}
     for agent, by_setting in cells.items():
         out[agent] = {}

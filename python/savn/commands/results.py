@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from savn.commands import add_config_args, nonneg_int, positive_int
@@ -156,7 +157,10 @@ def cmd_table(args) -> int:
     from savn import table
     from savn.fileio import write_text_atomic
 
-    sums = table.collect(args.paths)
+    skipped: list = []
+    sums = table.collect(args.paths, skipped)
+    for path, why in skipped:
+        print(f"savn: skipped {path}: {why}", file=sys.stderr)
     agg = table.aggregate(sums)
     md = table.markdown(agg, paper=args.paper)
     if args.breakdown:
