@@ -334,7 +334,9 @@ def test_eval_writes_beside_the_run_and_never_replaces_another_summary(
     sb = json.loads((b / "eval" / name).read_text())
     sha = hashlib.sha256((a / "ckpt" / "latest.pt").read_bytes()).hexdigest()
     assert sa["checkpoint_sha256"] == sha != sb["checkpoint_sha256"]
-    assert sa["settings"]["train"]["seed"] == 0 and sb["settings"]["train"]["seed"] == 1
+    assert sa["settings"]["model"]["agent"] == "avnav-label"
+    assert sa["settings"]["env"]["episode"]["num_sources"] == 2
+    assert sa["settings"]["sounds"] == {"bank": "synth", "path": None, "split": "heard", "seed": 0}
     assert sa["dataset"] == sb["dataset"] and sa["dataset_key"]["split"] == "val"
     assert (a / "eval" / name.replace(".json", ".jsonl")).is_file()
     # A checkpoint file: the summary lands next to it.
@@ -346,7 +348,7 @@ def test_eval_writes_beside_the_run_and_never_replaces_another_summary(
     before = (tmp_path / "s.json").read_text()
     rc, out = _eval(["--checkpoint", str(b), "--json", "s.json"], capsys)
     assert rc == 1 and "holds an evaluation of another checkpoint" in out, out
-    assert "checkpoint_sha256" in out and "settings train.seed" in out, out
+    assert "checkpoint_sha256" in out, out
     assert (tmp_path / "s.json").read_text() == before
     rc, out = _eval(["--checkpoint", str(a), "--json", "s.json", "--episodes", "3"], capsys)
     assert rc == 1 and "episodes: 2 there, 3 here" in out, out
@@ -521,3 +523,33 @@ def test_reproduce_does_not_count_an_empty_summary_as_done(tmp_path, capsys):
 
     assert valid_summary(json.loads(s.read_text()))
     assert not valid_summary({}) and not valid_summary(None)
+
+
+def test_eval_names_what_a_checkpoint_needs_instead_of_a_traceback(tmp_path, capsys):
+    """Failed before #34: a --config lacking the depth sensor the checkpoint reads was a
+    KeyError: 'depth', `--set env.vision.width=32` a torch RuntimeError, and a bank with its
+    classes reversed passed with rc 0."""
+    from savn.sounds import CLASSES, synth_bank
+    from savn.sounds.bank import Bank
+
+    env = {**tiny_train()["env"], "sensors": ["depth", "audio"]}
+    cfg = tiny_yaml(
+        tmp_path, model={"visual": ["depth"]}, env=env, train={"frames": FRAMES_PER_UPDATE}
+    )
+    run = tmp_path / "run"
+    rc, out = _train(["--config", cfg, "--run-dir", str(run)], capsys)
+    assert rc == 0, out
+    audio_only = tiny_yaml(tmp_path, "audio.yaml")
+    rc, out = _eval(["--checkpoint", str(run), "--config", audio_only], capsys)
+    assert rc == 0, out  # the run's sensors are added to the evaluation's
+    x = ["--json", str(tmp_path / "x.json")]
+    rc, out = _eval(["--checkpoint", str(run), "--set", "env.vision.width=32", *x], capsys)
+    assert rc == 1 and "trained on `depth` observations of shape" in out, out
+    assert "env.vision" in out
+    b = synth_bank(per_class=2)
+    meta = [{k: v for k, v in m.items() if k != "class"} for m in b.meta]
+    rev = Bank(b.clips, len(CLASSES) - 1 - b.class_ids, list(reversed(CLASSES)), meta, name="rev")
+    rev.save(tmp_path / "rev")
+    rev_bank = f"sounds.bank={tmp_path / 'rev'}"
+    rc, out = _eval(["--checkpoint", str(run), "--set", rev_bank, *x], capsys)
+    assert rc == 1 and "trained on the classes" in out, out

@@ -249,6 +249,7 @@ def eval_config(args):
                 sensors.append(x)
         if sensors:
             cfg.env["sensors"] = sensors
+        cfg.model = run_cfg.model  # the agent is the checkpoint's, whatever --config says
     else:
         cfg = config_from_args(args, extra)
         agent = BASELINES[args.agent](cfg.eval.seed if args.seed is None else args.seed)
@@ -386,7 +387,10 @@ def cmd_eval(args) -> int:
         "greedy": bool(args.greedy),
         "num_envs": num_envs,
         "dataset": key["hash"],
-        "settings": json.loads(json.dumps(cfg.to_dict())),
+        # What the evaluation reads besides the fields above (its env, sounds, agent).
+        "settings": json.loads(
+            json.dumps({k: v for k, v in cfg.to_dict().items() if k in ("env", "sounds", "model")})
+        ),
     }
     _check_overwrite(out_json, identity, args.force)
     data_dir = Path(cfg.run_dir) / "episodes"
