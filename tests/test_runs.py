@@ -553,3 +553,27 @@ def test_eval_names_what_a_checkpoint_needs_instead_of_a_traceback(tmp_path, cap
     rev_bank = f"sounds.bank={tmp_path / 'rev'}"
     rc, out = _eval(["--checkpoint", str(run), "--set", rev_bank, *x], capsys)
     assert rc == 1 and "trained on the classes" in out, out
+
+
+def test_resume_of_a_run_recorded_before_a_field_existed(tmp_path, capsys):
+    """A checkpoint written before a config field was added lacks it: it ran at the field's
+    default, so a resume is not refused for it."""
+    from savn.rl.checkpoint import save_atomic
+
+    cfg = tiny_yaml(tmp_path, train={"frames": FRAMES_PER_UPDATE})
+    run = tmp_path / "run"
+    rc, out = _train(["--config", cfg, "--run-dir", str(run)], capsys)
+    assert rc == 0, out
+    for name in ("latest.pt", "config.yaml"):
+        p = run / ("ckpt" if name.endswith(".pt") else "") / name
+        if name.endswith(".pt"):
+            ck = load_checkpoint(p)
+            del ck["config"]["ppo"]["stop_coef"], ck["config"]["model"]["goal_coef"]
+            save_atomic(p, ck)
+        else:
+            d = yaml.safe_load(p.read_text())
+            del d["ppo"]["stop_coef"], d["model"]["goal_coef"]
+            p.write_text(yaml.safe_dump(d))
+    rc, out = _train(["--resume", "--run-dir", str(run), "--frames", "32"], capsys)
+    assert rc == 0, out
+    assert updates(run / "metrics.jsonl") == [1, 2]

@@ -123,7 +123,11 @@ def resumed_config(recorded: dict, run_dir, request: ResumeRequest | None, frame
     # The request as the run would have resolved it (defaults, the agent's sensors), checked.
     want_cfg = prepare_config(from_dict(copy.deepcopy(want)))
     want_flat = _resolved(want_cfg.to_dict())
-    have_flat = _resolved(recorded)
+    # What ran, over today's defaults (a field added since the run was recorded ran at its
+    # default, so it compares equal to a request that leaves it out).
+    from savn.config import Config
+
+    have_flat = _resolved(_deep_merge(Config().to_dict(), recorded))
     changed = []
     for k in sorted(set(want_flat) | set(have_flat)):
         if k in CHANGEABLE or k in IGNORED:
