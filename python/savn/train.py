@@ -22,6 +22,7 @@ import math
 import os
 import random
 import time
+import weakref
 from collections import deque
 from pathlib import Path
 
@@ -145,7 +146,103 @@ def agent_from_checkpoint(path, device="cpu"):
             f"checkpoint {p}: weights do not fit agent {ck['agent']}: {e}"
         ) from None
     agent.to(device)
+    # What `savn eval` checks against its own evaluation (savn.commands.train).
+    agent.checkpoint_path = p
+    agent.checkpoint_info = {
+        "classes": ck.get("classes"),
+        "sounds": ck.get("sounds"),
+        "obs_shapes": ck["obs_shapes"],
+    }
     return agent, cfg
+
+
+def _take_run_lock(run_dir: Path):
+    """The run directory's lock (`savn.runlock`), taken by the process that writes it (rank 0
+    under torchrun; the other ranks write nothing): RunLockError naming the owner if another
+    process holds it."""
+    from savn import runlock
+
+    if os.environ.get("RANK", "0") != "0":
+        return None
+    lock = runlock.acquire(run_dir)
+    if lock.stale:
+        print(f"savn: note: {lock.stale}")
+    return lock
+
+
+class TrainingDiverged(ConfigError):
+    """A non-finite loss, gradient norm, parameter or observation: the run stops at that
+    update, its last good checkpoint kept."""
+
+
+# The config field that scales each PPO statistic (named when it goes non-finite).
+_STAT_FIELDS = {
+    "value_loss": "ppo.value_coef",
+    "entropy": "ppo.entropy_coef",
+    "stop_loss": "ppo.stop_coef",
+    "goal_loss": "model.goal_coef",
+    "disentangle": "model.alpha",
+    "grad_norm": "ppo.max_grad_norm / ppo.lr",
+}
+
+
+def _check_finite_update(trainer, stats: dict) -> None:
+    """TrainingDiverged naming the non-finite statistics of an update (and the fields that
+    scale them) or the parameters it made non-finite."""
+    bad = [k for k, v in stats.items() if not math.isfinite(float(v))]
+    params = [n for n, p in trainer.agent.named_parameters() if not torch.isfinite(p).all()]
+    if not bad and not params:
+        return
+    what = [
+        f"{k} = {stats[k]}" + (f" ({_STAT_FIELDS[k]})" if k in _STAT_FIELDS else "") for k in bad
+    ]
+    if params:
+        what.append(f"parameters {', '.join(params[:5])}{' ...' if len(params) > 5 else ''}")
+    c = trainer.cfg
+    coefs = {
+        "ppo.value_coef": c.ppo.value_coef,
+        "ppo.entropy_coef": c.ppo.entropy_coef,
+        "ppo.stop_coef": c.ppo.stop_coef,
+        "model.alpha": c.model.alpha,
+        "model.goal_coef": c.model.goal_coef,
+        "ppo.lr": c.ppo.lr,
+    }
+    big = ", ".join(f"{k} = {v:g}" for k, v in sorted(coefs.items(), key=lambda kv: -kv[1]))
+    raise TrainingDiverged(
+        f"update {trainer.update + 1}: non-finite {'; '.join(what)} (the loss's scales, largest "
+        f"first: {big}): the run stops here; {_last_good(trainer)}, nothing of this update saved"
+    )
+
+
+def _last_good(trainer) -> str:
+    p = trainer.run_dir / "ckpt" / "latest.pt"
+    return f"its last good checkpoint {p} is kept" if p.exists() else "no checkpoint was written"
+
+
+def _check_finite_inputs(trainer, x: dict, logp) -> None:
+    """Before sampling from the policy: TrainingDiverged naming a non-finite observation (a
+    sound bank scaled too far, say) or non-finite action probabilities."""
+    if bool(torch.isfinite(logp).all()):
+        return
+    obs = [k for k, v in x.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    cause = (
+        f"observation(s) {', '.join(obs)} hold NaN or inf (the sound bank, sounds.*, and env "
+        "audio settings feed `audio`)"
+        if obs
+        else "action probabilities from finite observations (the weights went non-finite)"
+    )
+    raise TrainingDiverged(
+        f"update {trainer.update + 1}: non-finite {cause}: the run stops here; "
+        f"{_last_good(trainer)}"
+    )
+
+
+def _sounds_identity(cfg: Config) -> dict:
+    """The sound bank and split a checkpoint was trained on (checked by `savn eval`)."""
+    from savn.evaluate import bank_identity
+
+    b = bank_identity(cfg)
+    return {"bank": b["name"], "bank_sha256": b["sha256"], "split": cfg.sounds.split}
 
 
 class Trainer:
@@ -156,10 +253,35 @@ class Trainer:
         resume: bool = False,
         progress: bool = True,
         frames: int | None = None,
+        request=None,
     ):
-        """`cfg`: the run's config (ignored on `resume`, which continues the run directory's
-        own config; `frames` then extends or shortens its budget)."""
+        """`cfg`: the run's config (ignored on `resume`, which continues the run as recorded;
+        `frames` then extends or shortens its budget, and `request` (a
+        `savn.resume.ResumeRequest`) is what the resume was asked with: refused where it
+        changes what ran). The run directory is locked (`savn.runlock`) from here until
+        `close()` or the end of the process."""
         self.run_dir = Path(run_dir)
+        if resume and not self.run_dir.is_dir():
+            raise FileNotFoundError(f"run directory {self.run_dir}: not found (nothing to resume)")
+        self._lock = _take_run_lock(self.run_dir)
+        try:
+            self._setup(cfg, resume, progress, frames, request)
+        except BaseException:
+            self.close()
+            raise
+        if self._lock is not None:
+            weakref.finalize(self, self._lock.release)
+
+    def close(self) -> None:
+        """Releases the run directory (also done when the trainer is freed or the process
+        ends)."""
+        lock, self._lock = getattr(self, "_lock", None), None
+        if lock is not None:
+            lock.release()
+
+    def _setup(self, cfg, resume, progress, frames, request) -> None:
+        from savn import resume as resuming
+
         self.progress = progress
         self.stopped_by = None  # the signal that ended `run` early, if one did
         ckdir = self.run_dir / "ckpt"
@@ -167,9 +289,10 @@ class Trainer:
         notes = []
         if resume:
             state, notes = self._load_resume(ckdir)
-            cfg = load_config(state["config"], ())
-            if frames is not None:
-                cfg.train.frames = int(frames)
+            recorded = (
+                state["config"] if state is not None else resuming.recorded_from_yaml(self.run_dir)
+            )
+            cfg = resuming.resumed_config(recorded, self.run_dir, request, frames)
         else:
             cfg = prepare_config(cfg)
             if any((self.run_dir / f).exists() for f in ("config.yaml", "metrics.jsonl", "ckpt")):
@@ -264,7 +387,10 @@ class Trainer:
             self._restore(state)
             if self.dist.is_main:
                 self._trim_logs()
+                self._record_config()
         else:
+            if self.dist.is_main and resume:
+                self._trim_logs()  # no checkpoint yet: the run starts again at update 0
             if self.dist.is_main:
                 self.run_dir.mkdir(parents=True, exist_ok=True)
                 write_text_atomic(self.run_dir / "config.yaml", cfg.to_yaml())
@@ -305,10 +431,25 @@ class Trainer:
         return load_config(d, ())
 
     # ---------- checkpoints ----------
-    def _load_resume(self, ckdir: Path) -> tuple[dict, list[str]]:
+    def _record_config(self) -> None:
+        """config.yaml says what runs (a resume may have changed its budget or cadence)."""
+        p = self.run_dir / "config.yaml"
+        text = self.cfg.to_yaml()
+        if not p.is_file() or p.read_text() != text:
+            write_text_atomic(p, text)
+
+    def _load_resume(self, ckdir: Path) -> tuple[dict | None, list[str]]:
         """The newest good training state (latest.pt, else previous.pt) and warnings naming
         what was skipped. A crash between the two renames of `save` leaves previous.pt only."""
         errors = []
+        if not any((ckdir / n).exists() for n in ("latest.pt", "previous.pt")):
+            if (self.run_dir / "config.yaml").is_file():
+                # Stopped before its first checkpoint (a config error at the first validation,
+                # a crash): the run restarts from update 0 as recorded.
+                return None, [
+                    f"run directory {self.run_dir}: no checkpoint yet; the run starts again "
+                    "from update 0 as recorded in config.yaml"
+                ]
         for name in ("latest.pt", "previous.pt"):
             p = ckdir / name
             if not p.exists():
@@ -362,6 +503,7 @@ class Trainer:
             "obs_shapes": self.shapes,
             "num_classes": len(self.env.classes),
             "classes": list(self.env.classes),
+            "sounds": _sounds_identity(self.cfg),
             "extractor_meta": ext.meta() if ext is not None else None,
             "model": self.agent.state_dict(),
             "update": self.update,
@@ -471,6 +613,7 @@ class Trainer:
                 else:
                     out = self.forward(x, self.hidden, first.view(1, n))
                     logp_all = torch.log_softmax(out.logits.float(), dim=-1)
+                    _check_finite_inputs(self, x, logp_all)
                     action = torch.multinomial(logp_all.exp().cpu(), 1, generator=self.sample_gen)
                     logp = logp_all.gather(1, action.to(self.device)).squeeze(1)
                     value = out.value.float()
@@ -624,6 +767,7 @@ class Trainer:
         roll = self.collect()
         t1 = time.perf_counter()
         stats = self.ppo.update(self.storage, self.update, self.mb_gen)
+        _check_finite_update(self, stats)
         t2 = time.perf_counter()
         self.update += 1
         self.frames += self.frames_per_update
