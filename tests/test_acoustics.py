@@ -350,6 +350,43 @@ def test_mixing_is_linear():
     np.testing.assert_allclose(a, ref, atol=1e-4 * np.abs(ref).max())
 
 
+def test_repeated_calls_on_one_scene_object_are_bit_identical():
+    # Issue 36: a Scene object keeps its acoustic state (geometry, wall visibility, ray-tracer
+    # cells) and the process its band kernels and tail noise between calls. The RIRs and
+    # mixtures of repeated calls, with other settings, receivers and scenes in between, equal
+    # the first call's and those of a fresh Scene object of the same room bit for bit.
+    room = scene.generate("apartment", seed=2)
+    pos = room.graph()["positions"]
+    src, rcv = (*pos[0], 1.5), (*pos[len(pos) // 2], 1.5)
+    settings = [
+        acoustics.AudioSettings(),
+        acoustics.AudioSettings(rays=200, receiver_radius=0.3, seed=4),
+        acoustics.AudioSettings(rays=0, rir_seconds=0.5),
+    ]
+    clips = _clips(2)
+    srcs = np.array([src, (*pos[1], 1.5)])
+
+    def calls(sc):
+        out = [acoustics.rir(sc, src, rcv, 0.4, settings=s) for s in settings]
+        out.append(acoustics.rir(sc, src, rcv, 0.0, binaural=False, settings=settings[1]))
+        out.append(acoustics.mix(sc, srcs, clips, rcv, 1.0))
+        return out
+
+    first = calls(room)
+    shoebox = scene.shoebox(6, 5, 3, absorption=0.2)
+    for s in settings:
+        acoustics.rir(shoebox, (2.0, 1.5, 1.5), (4.5, 3.5, 1.2), settings=s)
+        acoustics.rir(room, src, (*pos[-1], 1.2), settings=s)
+    again = calls(room)
+    fresh = calls(scene.from_json(room.to_json()))
+    for i, (a, b, c) in enumerate(zip(first, again, fresh, strict=True)):
+        assert a.dtype == np.float32 and np.abs(a).max() > 0, i
+        assert a.tobytes() == b.tobytes(), f"call {i}: a repeated call differs"
+        assert a.tobytes() == c.tobytes(), f"call {i}: a fresh Scene object differs"
+    # The settings matter (the caches are keyed by them): the seeds' RIRs differ.
+    assert first[0].tobytes() != first[1].tobytes()
+
+
 def test_renderer_is_deterministic_across_threads_and_respects_budget():
     room = scene.generate("apartment", seed=3)
     n_nodes = room.graph()["positions"].shape[0]

@@ -1643,3 +1643,109 @@ fn transmitted_sound_is_continuous_past_a_jamb_on_its_way_through_a_wall() {
         at + 0.001
     );
 }
+
+/// A one-off RIR with everything built for it alone: the scene's geometry, wall visibility,
+/// cells and receiver map (`SceneAcoustics` with the receiver as its only one), band kernels
+/// and tail noise. What `rir_points` computed on every call before issue 36.
+fn rir_built_for_the_call(
+    scene: &Scene,
+    cfg: &AudioConfig,
+    source: [f64; 3],
+    receiver: [f64; 3],
+    heading: Option<f64>,
+) -> Vec<Vec<f32>> {
+    use savn_sim::acoustics::binaural::{BandKernels, TailNoise};
+    use savn_sim::acoustics::engine::{pair_offset, render_rir, SceneAcoustics, SourceTrace};
+    let sa = SceneAcoustics::new(scene, vec![receiver]);
+    let fs = f64::from(cfg.sample_rate);
+    let kernels = BandKernels::new(fs);
+    let noise = TailNoise::new(2 * cfg.rir_len(), fs, cfg.seed).unwrap();
+    let tr = SourceTrace::new(&sa, cfg, source).unwrap();
+    let arrivals = tr.arrivals(&sa, receiver);
+    let offset = pair_offset(source, receiver, noise.len - cfg.rir_len());
+    render_rir(
+        cfg, &kernels, &noise, &arrivals, &tr.hist, 0, heading, offset,
+    )
+}
+
+#[test]
+fn point_rirs_reuse_the_scene_state_bit_for_bit() {
+    // Issue 36: `savn.acoustics.rir` keeps a scene's geometry, wall visibility and cells per
+    // `Scene` object (`PointAcoustics`), and band kernels and tail noise per (rate, length,
+    // seed) in the process. Calls of several configs, interleaved so each cache is met warm,
+    // cold and after evicting (five receiver radii of four kept; 4 s RIRs of six seeds, 6 MB
+    // of tables each, past the 32 MB budget), return the RIR of a state built for the call
+    // alone, bit for bit.
+    use savn_sim::acoustics::engine::PointAcoustics;
+    let apt = generate(LayoutKind::Apartment, 5, "apt").unwrap();
+    let graph = NavGraph::build(&apt, &NavConfig::default()).unwrap();
+    let at = |node: u32, z: f64| {
+        let p = graph.position(node);
+        [p[0], p[1], z]
+    };
+    let n = graph.num_nodes() as u32;
+    let shoebox = Scene::shoebox(6.0, 5.0, 3.0, 0.2, 0.0).unwrap();
+    let base = AudioConfig::default();
+    let with = |f: &dyn Fn(&mut AudioConfig)| {
+        let mut c = base.clone();
+        f(&mut c);
+        c
+    };
+    let mut configs = vec![
+        base.clone(),
+        with(&|c| c.rays = 0),
+        with(&|c| {
+            c.rays = 0;
+            c.ism_order = 0
+        }),
+        with(&|c| c.rir_seconds = 0.5),
+        with(&|c| c.seed = 3),
+    ];
+    for r in [0.3, 0.2, 0.7, 1.0] {
+        configs.push(with(&|c| {
+            c.receiver_radius = r;
+            c.rays = 200
+        }));
+    }
+    for seed in 10..16 {
+        configs.push(with(&|c| {
+            c.rir_seconds = 4.0;
+            c.rays = 50;
+            c.seed = seed
+        }));
+    }
+    let mut queries = Vec::new();
+    for (i, cfg) in configs.iter().enumerate() {
+        let i = i as u32;
+        let heading = (i % 3 != 2).then_some(0.4 * f64::from(i));
+        queries.push((0, cfg, [2.0, 1.5, 1.5], [4.5, 3.5, 1.2], heading));
+        queries.push((
+            1,
+            cfg,
+            at(i * 7 % n, 1.5),
+            at((i * 13 + 5) % n, 1.5),
+            heading,
+        ));
+    }
+    let scenes = [&shoebox, &apt];
+    let states = [PointAcoustics::new(&shoebox), PointAcoustics::new(&apt)];
+    let want: Vec<Vec<Vec<f32>>> = queries
+        .iter()
+        .map(|&(s, cfg, src, rcv, h)| rir_built_for_the_call(scenes[s], cfg, src, rcv, h))
+        .collect();
+    // Forwards, then backwards (the caches' most recent entries are then the last asked for).
+    let order: Vec<usize> = (0..queries.len()).chain((0..queries.len()).rev()).collect();
+    for (pass, &q) in order.iter().enumerate() {
+        let (s, cfg, src, rcv, h) = queries[q];
+        let got = states[s].rir(cfg, src, rcv, h).unwrap();
+        assert!(
+            got == want[q],
+            "query {q} (pass {}): the shared state's RIR differs from one built for the call",
+            pass / queries.len()
+        );
+        assert_eq!(got.len(), if h.is_some() { 2 } else { 1 });
+    }
+    // The one-off entry point gives the same.
+    let (s, cfg, src, rcv, h) = queries[3];
+    assert!(rir_points(scenes[s], cfg, src, rcv, h).unwrap() == want[3]);
+}

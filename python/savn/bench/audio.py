@@ -1,6 +1,7 @@
 """`savn bench audio`: (a) savn per-step audio (2 and 3 sources, cached RIRs, 1 and 2
 threads), (b) a numpy/scipy reference of the same work, (c) a full-tail shoebox RIR against
-pyroomacoustics' hybrid ISM(3) + ray tracing.
+pyroomacoustics' hybrid ISM(3) + ray tracing, the fixed cost of an `acoustics.rir` call (direct
+sound only) and a field-map pattern (many receivers on one Scene object).
 
 scipy and pyroomacoustics are references only (the `dev` extra): savn never needs them, and
 the benchmark says which to install when one is missing."""
@@ -176,36 +177,86 @@ def _bench_steps(args, results) -> None:
         one["ratio_to_numpy"] = one["steps_per_s"] / ref_sps
 
 
+# The one-thread RIR rows, timed in a child process with RAYON_NUM_THREADS=1: rays are traced in
+# parallel chunks on rayon's global pool, whose size is fixed per process. It prints a JSON dict
+# of seconds. `acoustics.rir` keeps what does not depend on the call's paths: the band kernels
+# and tail noise per (rate, RIR length, seed) in the process, a scene's geometry, wall
+# visibility and ray-tracer cells per Scene object, so the first call of a process pays for the
+# tables and the first on a Scene object for its state; the warm rows are the best of repeats.
+_RIR_CHILD = """
+import json, sys, time
+from savn import acoustics, scene
+src, rcv = {src}, {rcv}
+def shoebox():
+    return scene.shoebox(6, 5, 3, absorption=0.2)
+def timed(f):
+    t = time.perf_counter(); f(); return time.perf_counter() - t
+room = shoebox()
+out = dict(first=timed(lambda: acoustics.rir(room, src, rcv, 0.0, seconds=1.0)))
+out["warm"] = min(timed(lambda: acoustics.rir(room, src, rcv, 0.0, seconds=1.0)) for _ in range(5))
+direct = lambda r: acoustics.rir(r, src, rcv, 0.0, seconds=1.0, ism_order=0, rays=0)
+out["direct"] = min(timed(lambda: direct(room)) for _ in range(20))
+fresh = []
+for _ in range(5):
+    r = shoebox()
+    fresh.append(timed(lambda: direct(r)))
+out["direct_new_scene"] = min(fresh)
+grid = [(0.5 * i, 0.5 * j, 1.2) for i in range(1, 12) for j in range(1, 10)]
+best = float("inf")
+for _ in range(2):
+    t = time.perf_counter()
+    for p in grid:
+        acoustics.rir(room, src, p, 0.0, seconds=1.0)
+    best = min(best, (time.perf_counter() - t) / len(grid))
+out["grid"] = best
+out["grid_n"] = len(grid)
+json.dump(out, sys.stdout)
+"""
+
+
 def _bench_rir(args, results) -> None:
     room = scene.shoebox(6, 5, 3, absorption=0.2)
     src, rcv = (2.0, 1.5, 1.5), (4.5, 3.5, 1.2)
+    env = dict(os.environ, RAYON_NUM_THREADS="1")
+    child = subprocess.run(
+        [sys.executable, "-c", _RIR_CHILD.format(src=src, rcv=rcv)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    c = json.loads(child.stdout)
+    one_row = {
+        "name": "savn binaural RIR, shoebox 6x5x3, a=0.2, ISM(3) + 500 rays, 1.0 s, 1 thread",
+        "seconds": c["warm"],
+    }
+    rows = [
+        one_row,
+        {"name": "same, the first call of a process (builds the tables)", "seconds": c["first"]},
+        {
+            "name": "savn binaural RIR, direct sound only (ISM 0, rays 0), 1.0 s: fixed cost",
+            "seconds": c["direct"],
+        },
+        {
+            "name": "same, the first call on a new Scene object (its state built)",
+            "seconds": c["direct_new_scene"],
+        },
+        {
+            "name": f"field-map pattern: {c['grid_n']} receivers on one Scene, per RIR, 1 thread",
+            "seconds": c["grid"],
+            "ratio_to_single_call": c["warm"] / c["grid"],
+        },
+    ]
+    results["rows"].extend(rows)
+    acoustics.rir(room, src, rcv, 0.0, seconds=1.0)  # this process's tables and state
     times = []
-    for _ in range(3):
+    for _ in range(5):
         t0 = time.perf_counter()
         h = acoustics.rir(room, src, rcv, 0.0, seconds=1.0)
         times.append(time.perf_counter() - t0)
     omni = acoustics.rir(room, src, rcv, 0.0, binaural=False, seconds=1.5)[0]
-    # The same on one core: rays are traced in parallel chunks on rayon's global pool, whose
-    # size is fixed per process, so time it in a child process with RAYON_NUM_THREADS=1.
-    child = (
-        "import time; from savn import acoustics, scene\n"
-        "r = scene.shoebox(6, 5, 3, absorption=0.2); ts = []\n"
-        "for _ in range(3):\n"
-        "    t = time.perf_counter()\n"
-        f"    acoustics.rir(r, {src}, {rcv}, 0.0, seconds=1.0)\n"
-        "    ts.append(time.perf_counter() - t)\n"
-        "print(min(ts))\n"
-    )
-    env = dict(os.environ, RAYON_NUM_THREADS="1")
-    one = float(
-        subprocess.run(
-            [sys.executable, "-c", child], env=env, capture_output=True, text=True, check=True
-        ).stdout.strip()
-    )
-    one_row = {"name": "savn binaural RIR, same, 1 thread", "seconds": one}
-    results["rows"].append(one_row)
     row = {
-        "name": "savn binaural RIR, shoebox 6x5x3, a=0.2, ISM(3) + 500 rays, 1.0 s, 2 threads",
+        "name": "same, 2 threads (rays in parallel chunks)",
         "seconds": min(times),
         "rt60_t20": acoustics.rt60(omni),
         "rt60_t30": acoustics.rt60(omni, decay_db=30),
@@ -215,7 +266,7 @@ def _bench_rir(args, results) -> None:
     if args.no_pra:
         return
     times = []
-    for _ in range(2):
+    for _ in range(3):
         t0 = time.perf_counter()
         ph = pyroomacoustics_rir((6, 5, 3), 0.2, src, rcv)
         times.append(time.perf_counter() - t0)
@@ -229,7 +280,7 @@ def _bench_rir(args, results) -> None:
         }
     )
     row["ratio_to_pyroomacoustics"] = min(times) / row["seconds"]
-    one_row["ratio_to_pyroomacoustics"] = min(times) / one
+    one_row["ratio_to_pyroomacoustics"] = min(times) / one_row["seconds"]
 
 
 def run(args) -> dict:
@@ -257,9 +308,11 @@ def run(args) -> dict:
         if "steps_per_s" in r:
             val = f"{r['steps_per_s']:.0f} steps/s"
         else:
-            val = f"{r['seconds'] * 1000:.1f} ms"
+            val = f"{r['seconds'] * 1000:.2f} ms"
         ratio = r.get("ratio_to_numpy", r.get("ratio_to_pyroomacoustics"))
         extra = f"  x{ratio:.1f}" if ratio else ""
+        if "ratio_to_single_call" in r:
+            extra += f"  x{r['ratio_to_single_call']:.2f} of a single call's speed"
         if r.get("rt60_t20") is not None:
             extra += f"  RT60 T20 {r['rt60_t20']:.3f} s T30 {r['rt60_t30']:.3f} s"
         if "max_abs_diff" in r:

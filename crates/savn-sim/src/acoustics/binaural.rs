@@ -86,6 +86,11 @@ impl BandKernels {
         BandKernels { table }
     }
 
+    /// Heap bytes of the table.
+    pub fn bytes(&self) -> usize {
+        self.table.len() * 4
+    }
+
     /// Adds an arrival of per-band amplitude `gain` at `t` samples into `out`.
     pub fn add(&self, out: &mut [f32], t: f64, gain: &[f64; NUM_BANDS]) {
         if !t.is_finite() || t < -(KERNEL_HALF as f64) {
@@ -400,6 +405,11 @@ impl TailNoise {
             }
         }
         Ok(TailNoise { len, data })
+    }
+
+    /// Heap bytes of the noise.
+    pub fn bytes(&self) -> usize {
+        self.data.len() * 4
     }
 
     fn band(&self, ear: usize, b: usize) -> &[f32] {

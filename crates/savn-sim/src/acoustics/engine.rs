@@ -23,9 +23,9 @@ use super::binaural::{
     cos_to_left_ear, fade_out, render_arrivals, woodworth_delay, BandKernels, Head, TailNoise,
 };
 use super::cache::{CacheStats, LruCache};
-use super::ism::ImageTree;
-use super::paths::{direct_arrivals, Arrival, EdgePaths, P3};
-use super::raytrace::{Histograms, TraceParams, TRANSMIT_SPLIT};
+use super::ism::{wall_visibility, ImageTree};
+use super::paths::{direct_arrivals, Arrival, EdgePaths, Geometry, P3};
+use super::raytrace::{trace_in, Cells, Histograms, ReceiverMap, TraceParams, TRANSMIT_SPLIT};
 pub use super::scene_acoustics::{ear_receivers, SceneAcoustics};
 use super::{AudioConfig, SPEED_OF_SOUND};
 
@@ -52,9 +52,21 @@ impl SourceTrace {
         source: P3,
         hist: Histograms,
     ) -> Result<SourceTrace> {
+        Self::in_geometry(&sa.geom, &sa.vis, cfg, source, hist)
+    }
+
+    /// [`SourceTrace::with_histograms`] over a scene's geometry and wall visibility
+    /// ([`ism::wall_visibility`](super::ism::wall_visibility)).
+    fn in_geometry(
+        geom: &Geometry,
+        vis: &[bool],
+        cfg: &AudioConfig,
+        source: P3,
+        hist: Histograms,
+    ) -> Result<SourceTrace> {
         let max_dist = SPEED_OF_SOUND * cfg.rir_seconds;
-        let tree = ImageTree::new(&sa.geom, &sa.vis, source, cfg.ism_order, max_dist)?;
-        let edges = EdgePaths::new(&sa.geom, source, cfg.ear_height);
+        let tree = ImageTree::new(geom, vis, source, cfg.ism_order, max_dist)?;
+        let edges = EdgePaths::new(geom, source, cfg.ear_height);
         Ok(SourceTrace { tree, edges, hist })
     }
 
@@ -81,9 +93,14 @@ impl SourceTrace {
 
     /// All discrete arrivals (direct / transmitted / diffracted, then specular) at `receiver`.
     pub fn arrivals(&self, sa: &SceneAcoustics, receiver: P3) -> Vec<Arrival> {
+        self.arrivals_in(&sa.geom, receiver)
+    }
+
+    /// [`SourceTrace::arrivals`] in the geometry the trace was made in.
+    fn arrivals_in(&self, geom: &Geometry, receiver: P3) -> Vec<Arrival> {
         let mut out = Vec::new();
-        direct_arrivals(&sa.geom, &self.edges, receiver, &mut out);
-        self.tree.arrivals(&sa.geom, receiver, &mut out);
+        direct_arrivals(geom, &self.edges, receiver, &mut out);
+        self.tree.arrivals(geom, receiver, &mut out);
         out
     }
 }
@@ -158,16 +175,69 @@ pub fn render_rir(
     render_rir_with_tail(cfg, kernels, &cfg.head(), arrivals, &tail, heading)
 }
 
-/// Band kernels and tail noise for a config: pure functions of (rate, RIR length, seed).
-fn tables(cfg: &AudioConfig) -> Result<(BandKernels, TailNoise)> {
-    let fs = f64::from(cfg.sample_rate);
-    Ok((
-        BandKernels::new(fs),
-        TailNoise::new(2 * cfg.rir_len(), fs, cfg.seed)?,
-    ))
+/// Band kernels and tail noise for one (sample rate, RIR length, seed): pure functions of those
+/// three, shared by every user of them through [`tables`].
+#[derive(Debug)]
+pub struct Tables {
+    pub kernels: BandKernels,
+    pub noise: TailNoise,
 }
 
-fn pair_offset(source: P3, receiver: P3, span: usize) -> usize {
+impl Tables {
+    fn bytes(&self) -> usize {
+        self.kernels.bytes() + self.noise.bytes()
+    }
+}
+
+/// Bytes of [`Tables`] kept for later calls (the most recently used first; the one just asked
+/// for is kept even when it alone is larger). Those of a 1 s RIR at 16 kHz take 1.6 MB.
+pub const TABLES_BUDGET: usize = 32 << 20;
+
+/// (sample rate, RIR length in samples, seed): what [`Tables`] depend on.
+type TablesKey = (u32, usize, u64);
+
+static TABLES: std::sync::Mutex<Vec<(TablesKey, Arc<Tables>)>> = std::sync::Mutex::new(Vec::new());
+
+/// The band kernels and tail noise of a config, built on its first use in the process and then
+/// shared (under [`TABLES_BUDGET`]): building them took 98 % of a one-off direct-sound RIR (the
+/// tail noise alone, 24 FFTs of twice the RIR length and its Gaussian deviates, 89 %).
+pub fn tables(cfg: &AudioConfig) -> Result<Arc<Tables>> {
+    let key: TablesKey = (cfg.sample_rate, cfg.rir_len(), cfg.seed);
+    let lock = || TABLES.lock().unwrap_or_else(|e| e.into_inner());
+    {
+        let mut kept = lock();
+        if let Some(i) = kept.iter().position(|(k, _)| *k == key) {
+            let e = kept.remove(i);
+            let t = e.1.clone();
+            kept.insert(0, e);
+            return Ok(t);
+        }
+    }
+    // Built outside the lock: a call of another config need not wait for this one.
+    let fs = f64::from(cfg.sample_rate);
+    let t = Arc::new(Tables {
+        kernels: BandKernels::new(fs),
+        noise: TailNoise::new(2 * cfg.rir_len(), fs, cfg.seed)?,
+    });
+    let mut kept = lock();
+    kept.retain(|(k, _)| *k != key);
+    kept.insert(0, (key, t.clone()));
+    let mut used = 0;
+    let keep = kept
+        .iter()
+        .take_while(|(_, v)| {
+            used += v.bytes();
+            used <= TABLES_BUDGET
+        })
+        .count()
+        .max(1);
+    kept.truncate(keep);
+    Ok(t)
+}
+
+/// Where the RIR of a (source, receiver) pair starts reading its tail noise, in `0..span`
+/// (`span`: the noise's length less the RIR's).
+pub fn pair_offset(source: P3, receiver: P3, span: usize) -> usize {
     let mut h = 0x1234_5678u64;
     for v in source.iter().chain(receiver.iter()) {
         h = splitmix(h ^ v.to_bits());
@@ -175,7 +245,144 @@ fn pair_offset(source: P3, receiver: P3, span: usize) -> usize {
     (h % span.max(1) as u64) as usize
 }
 
-/// A one-off RIR between two points (no cache): what `savn.acoustics.rir` computes.
+/// Receiver radii whose cells a [`PointAcoustics`] keeps (the most recently used first).
+const CELL_RADII: usize = 4;
+
+/// What the point queries of one scene ([`PointAcoustics::rir`], [`PointAcoustics::mix`]) share
+/// from call to call: its geometry, the visibility between its walls and the ray tracer's cells
+/// (per receiver radius). Built once per scene (the Python `Scene` keeps one), so a query's own
+/// work is its paths, its trace and the length of its RIR; results are those of a state built
+/// for the query alone, bit for bit.
+#[derive(Debug)]
+pub struct PointAcoustics {
+    geom: Geometry,
+    vis: Vec<bool>,
+    cells: std::sync::Mutex<Vec<Arc<Cells>>>,
+}
+
+impl PointAcoustics {
+    pub fn new(scene: &Scene) -> PointAcoustics {
+        let geom = Geometry::new(scene);
+        let vis = wall_visibility(&geom);
+        PointAcoustics {
+            geom,
+            vis,
+            cells: Default::default(),
+        }
+    }
+
+    /// The cells of `radius` (built on its first use).
+    fn cells(&self, radius: f64) -> Arc<Cells> {
+        let lock = || self.cells.lock().unwrap_or_else(|e| e.into_inner());
+        {
+            let mut kept = lock();
+            if let Some(i) = kept.iter().position(|c| c.radius() == radius) {
+                let c = kept.remove(i);
+                kept.insert(0, c.clone());
+                return c;
+            }
+        }
+        let c = Arc::new(Cells::new(&self.geom, radius));
+        let mut kept = lock();
+        kept.insert(0, c.clone());
+        kept.truncate(CELL_RADII);
+        c
+    }
+
+    fn check_inside(&self, name: &str, p: P3) -> Result<()> {
+        if self.geom.contains(p) {
+            return Ok(());
+        }
+        Err(SimError::argument(
+            name,
+            format!(
+                "expected a point inside a room, above the floor and below the ceiling, got {p:?}"
+            ),
+        ))
+    }
+
+    /// A one-off RIR between two points (no cache of paths): what `savn.acoustics.rir`
+    /// computes. `heading = None` -> omni (one channel), else binaural (left, right).
+    pub fn rir(
+        &self,
+        cfg: &AudioConfig,
+        source: P3,
+        receiver: P3,
+        heading: Option<f64>,
+    ) -> Result<Vec<Vec<f32>>> {
+        cfg.check()?;
+        self.check_inside("source_xyz", source)?;
+        self.check_inside("receiver_xyz", receiver)?;
+        let t = tables(cfg)?;
+        // The trace of a scene whose only receiver is `receiver` (`SceneAcoustics::trace`).
+        let p = TraceParams::from_config(cfg, TRANSMIT_SPLIT);
+        let cells = self.cells(p.radius);
+        let map = Arc::new(ReceiverMap::new(&cells, &[receiver]));
+        let hist = trace_in(&self.geom, &cells, &map, source, &p)?;
+        let tr = SourceTrace::in_geometry(&self.geom, &self.vis, cfg, source, hist)?;
+        let arr = tr.arrivals_in(&self.geom, receiver);
+        Ok(render_rir(
+            cfg,
+            &t.kernels,
+            &t.noise,
+            &arr,
+            &tr.hist,
+            0,
+            heading,
+            pair_offset(source, receiver, t.noise.len - cfg.rir_len()),
+        ))
+    }
+
+    /// What the agent hears for one step from `sources` (clip `i` of `clips` at source `i`):
+    /// the mean over sources of clip (*) RIR, first second kept (`savn.acoustics.mix`).
+    pub fn mix(
+        &self,
+        cfg: &AudioConfig,
+        sources: &[P3],
+        clips: &ClipBank,
+        receiver: P3,
+        heading: Option<f64>,
+    ) -> Result<Vec<f32>> {
+        if sources.is_empty() || sources.len() != clips.num_clips() || !clips.has_samples() {
+            return Err(SimError::argument(
+                "sources",
+                format!(
+                    "expected one clip per source and at least one source, got {} sources and {} clips",
+                    sources.len(),
+                    clips.num_clips()
+                ),
+            ));
+        }
+        let plans = Plans::new(WAVE_LEN, cfg.rir_len());
+        let mut s = plans.scratch();
+        let ch = if heading.is_some() { 2 } else { 1 };
+        let nb = plans.num_bins();
+        let mut spectra = Vec::with_capacity(sources.len());
+        for (i, src) in sources.iter().enumerate() {
+            let mut cs = vec![Complex32::new(0.0, 0.0); nb];
+            let clip = clips
+                .clip(i as u32)
+                .ok_or_else(|| SimError::Internal("mix_points: clip".into()))?;
+            plans.spectrum(clip, &mut cs, &mut s)?;
+            let mut rs = vec![Complex32::new(0.0, 0.0); ch * nb];
+            let rir = self.rir(cfg, *src, receiver, heading)?;
+            for (ear, r) in rir.iter().enumerate() {
+                plans.spectrum(r, &mut rs[ear * nb..(ear + 1) * nb], &mut s)?;
+            }
+            spectra.push((cs, rs));
+        }
+        let pairs: Vec<(&[Complex32], &[Complex32])> = spectra
+            .iter()
+            .map(|(c, r)| (c.as_slice(), r.as_slice()))
+            .collect();
+        let mut out = vec![0f32; ch * WAVE_LEN];
+        mix_spectra(&plans, &pairs, ch, &mut s, &mut out)?;
+        Ok(out)
+    }
+}
+
+/// A one-off RIR between two points (no cache): [`PointAcoustics::rir`] with the scene's state
+/// built for this call alone.
 pub fn rir_points(
     scene: &Scene,
     cfg: &AudioConfig,
@@ -183,31 +390,7 @@ pub fn rir_points(
     receiver: P3,
     heading: Option<f64>,
 ) -> Result<Vec<Vec<f32>>> {
-    cfg.check()?;
-    let sa = SceneAcoustics::new(scene, vec![receiver]);
-    for (name, p) in [("source_xyz", source), ("receiver_xyz", receiver)] {
-        if !sa.geom.contains(p) {
-            return Err(SimError::argument(
-                name,
-                format!(
-                    "expected a point inside a room, above the floor and below the ceiling, got {p:?}"
-                ),
-            ));
-        }
-    }
-    let (kernels, noise) = tables(cfg)?;
-    let tr = SourceTrace::new(&sa, cfg, source)?;
-    let arr = tr.arrivals(&sa, receiver);
-    Ok(render_rir(
-        cfg,
-        &kernels,
-        &noise,
-        &arr,
-        &tr.hist,
-        0,
-        heading,
-        pair_offset(source, receiver, noise.len - cfg.rir_len()),
-    ))
+    PointAcoustics::new(scene).rir(cfg, source, receiver, heading)
 }
 
 /// Energy (sum of squared omni RIR samples, band average) at every node of `entry` for a
@@ -436,8 +619,7 @@ type OpenBakes = Vec<(u64, Option<Arc<BakedScene>>)>;
 pub struct Engine {
     pub cfg: AudioConfig,
     head: Head,
-    kernels: BandKernels,
-    noise: TailNoise,
+    tables: Arc<Tables>,
     pub plans: Plans,
     entries: Vec<Arc<SceneEntry>>,
     scenes: Vec<OnceLock<SceneAcoustics>>,
@@ -477,12 +659,10 @@ impl Engine {
         if scenes.is_empty() {
             return Err(SimError::argument("scenes", "expected at least one scene"));
         }
-        let (kernels, noise) = tables(cfg)?;
         Ok(Engine {
             cfg: cfg.clone(),
             head: cfg.head(),
-            kernels,
-            noise,
+            tables: tables(cfg)?,
             plans: Plans::new(WAVE_LEN, cfg.rir_len()),
             scenes: scenes.iter().map(|_| OnceLock::new()).collect(),
             bakes: scenes.iter().map(|_| Default::default()).collect(),
@@ -617,11 +797,11 @@ impl Engine {
             let ch = if self.cfg.binaural { 2 } else { 1 };
             let tail = render_tail(
                 &self.cfg,
-                &self.noise,
+                &self.tables.noise,
                 &t.hist,
                 rcv as usize,
                 ch,
-                pair_offset(src, r, self.noise.len - self.cfg.rir_len()),
+                pair_offset(src, r, self.tables.noise.len - self.cfg.rir_len()),
             );
             let b = (arrivals.len() * std::mem::size_of::<Arrival>()
                 + tail.iter().map(|c| c.len() * 4).sum::<usize>()
@@ -639,7 +819,7 @@ impl Engine {
         let heading = self.cfg.binaural.then(|| heading_angle(req.heading));
         let mut out = render_rir_with_tail(
             &self.cfg,
-            &self.kernels,
+            &self.tables.kernels,
             &self.head,
             &pair.arrivals,
             &pair.tail,
@@ -937,41 +1117,7 @@ pub fn mix_points(
     receiver: P3,
     heading: Option<f64>,
 ) -> Result<Vec<f32>> {
-    if sources.is_empty() || sources.len() != clips.num_clips() || !clips.has_samples() {
-        return Err(SimError::argument(
-            "sources",
-            format!(
-                "expected one clip per source and at least one source, got {} sources and {} clips",
-                sources.len(),
-                clips.num_clips()
-            ),
-        ));
-    }
-    let plans = Plans::new(WAVE_LEN, cfg.rir_len());
-    let mut s = plans.scratch();
-    let ch = if heading.is_some() { 2 } else { 1 };
-    let nb = plans.num_bins();
-    let mut spectra = Vec::with_capacity(sources.len());
-    for (i, src) in sources.iter().enumerate() {
-        let mut cs = vec![Complex32::new(0.0, 0.0); nb];
-        let clip = clips
-            .clip(i as u32)
-            .ok_or_else(|| SimError::Internal("mix_points: clip".into()))?;
-        plans.spectrum(clip, &mut cs, &mut s)?;
-        let mut rs = vec![Complex32::new(0.0, 0.0); ch * nb];
-        let rir = rir_points(scene, cfg, *src, receiver, heading)?;
-        for (ear, r) in rir.iter().enumerate() {
-            plans.spectrum(r, &mut rs[ear * nb..(ear + 1) * nb], &mut s)?;
-        }
-        spectra.push((cs, rs));
-    }
-    let pairs: Vec<(&[Complex32], &[Complex32])> = spectra
-        .iter()
-        .map(|(c, r)| (c.as_slice(), r.as_slice()))
-        .collect();
-    let mut out = vec![0f32; ch * WAVE_LEN];
-    mix_spectra(&plans, &pairs, ch, &mut s, &mut out)?;
-    Ok(out)
+    PointAcoustics::new(scene).mix(cfg, sources, clips, receiver, heading)
 }
 
 /// Woodworth's interaural time difference (seconds, right ear behind left) of sound arriving

@@ -9,7 +9,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use super::{IntoPy, PyScene, MAX_OUTPUT_BYTES};
-use crate::acoustics::engine::{energy_field, line_of_sight_itd, mix_points, rir_points};
+use crate::acoustics::engine::{energy_field, line_of_sight_itd};
 use crate::acoustics::{AudioConfig, AudioOutput, Engine, PoseRequest};
 use crate::dsp::{Plans, SPEC_F, SPEC_T, WAVE_LEN};
 use crate::resources::ClipBank;
@@ -91,10 +91,7 @@ fn acoustics_rir<'py>(
         .and_then(|v| near(sc, "receiver_xyz", v))
         .py_err()?;
     let h = heading("heading_rad", heading_rad).py_err()?;
-    let entry = scene.inner.clone();
-    let out = super::run_long(py, || {
-        rir_points(&entry.scene, &cfg, s, r, binaural.then_some(h))
-    })?;
+    let out = super::run_long(py, || scene.points().rir(&cfg, s, r, binaural.then_some(h)))?;
     let (ch, len) = (out.len(), out[0].len());
     let flat: Vec<f32> = out.into_iter().flatten().collect();
     PyArray1::from_vec(py, flat).reshape([ch, len])
@@ -141,11 +138,12 @@ fn acoustics_mix<'py>(
         .and_then(|v| near(&scene.inner.scene, "receiver_xyz", v))
         .py_err()?;
     let h = heading("heading_rad", heading_rad).py_err()?;
-    let entry = scene.inner.clone();
     let out = super::run_long(py, || {
         let ids = vec![0i64; clip_data.len() / clip_len.max(1)];
         let bank = ClipBank::new(clip_data, clip_len, &ids, 1, sample_rate)?;
-        mix_points(&entry.scene, &cfg, &srcs, &bank, r, binaural.then_some(h))
+        scene
+            .points()
+            .mix(&cfg, &srcs, &bank, r, binaural.then_some(h))
     })?;
     let n = out.len() / WAVE_LEN;
     PyArray1::from_vec(py, out).reshape([n, WAVE_LEN])

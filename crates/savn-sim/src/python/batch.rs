@@ -227,7 +227,7 @@ impl PyBatch {
             .resources()
             .scenes
             .iter()
-            .map(|s| PyScene { inner: s.clone() })
+            .map(|s| PyScene::new(s.clone()))
             .collect()
     }
 
@@ -331,7 +331,7 @@ fn outputs<'py>(py: Python<'py>, b: &mut Batch) -> PyResult<(Bound<'py, PyDict>,
 fn scene_set(py: Python<'_>, config_json: &str, split: &str) -> PyResult<Vec<PyScene>> {
     let cfg = EnvConfig::from_json(config_json).py_err()?;
     let scenes = super::run_long(py, || build_scenes(&cfg, split))?;
-    Ok(scenes.into_iter().map(|inner| PyScene { inner }).collect())
+    Ok(scenes.into_iter().map(PyScene::new).collect())
 }
 
 /// Samples `num` episodes of `split` from the clips of `bank` flagged in `keep` and writes

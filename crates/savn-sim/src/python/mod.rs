@@ -8,7 +8,7 @@ mod batch;
 mod vision;
 
 use std::path::PathBuf;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use pyo3::create_exception;
 use pyo3::exceptions::{
@@ -17,6 +17,7 @@ use pyo3::exceptions::{
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+use crate::acoustics::engine::PointAcoustics;
 use crate::nav::{NavConfig, NavGraph};
 use crate::resources::SceneEntry;
 use crate::scene::generate::{generate, LayoutKind};
@@ -170,14 +171,27 @@ pub(crate) fn json<T: serde::Serialize>(v: &T) -> PyResult<String> {
 #[pyclass(name = "Scene", module = "savn._sim", frozen)]
 pub struct PyScene {
     pub(crate) inner: Arc<SceneEntry>,
+    /// What the point queries of `savn.acoustics` (`rir`, `mix`) reuse, built by the first.
+    points: OnceLock<PointAcoustics>,
 }
 
 impl PyScene {
+    pub(crate) fn new(inner: Arc<SceneEntry>) -> PyScene {
+        PyScene {
+            inner,
+            points: OnceLock::new(),
+        }
+    }
+
     pub(crate) fn from_scene(scene: Scene, nav: &NavConfig) -> crate::Result<PyScene> {
         let graph = NavGraph::build(&scene, nav)?;
-        Ok(PyScene {
-            inner: Arc::new(SceneEntry { scene, graph }),
-        })
+        Ok(PyScene::new(Arc::new(SceneEntry { scene, graph })))
+    }
+
+    /// The scene's point-query state (built on first use: call with the GIL released).
+    pub(crate) fn points(&self) -> &PointAcoustics {
+        self.points
+            .get_or_init(|| PointAcoustics::new(&self.inner.scene))
     }
 }
 
