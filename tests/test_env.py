@@ -303,3 +303,58 @@ def test_visual_sensors_in_the_vector_env():
     assert np.array_equal(obs["rgb"], first)
     obs, *_ = env.step(np.full(3, 2))
     assert not np.array_equal(obs["rgb"], first)
+
+
+@pytest.mark.parametrize("split", ["val", "test"])
+def test_unheard_episodes_draw_only_their_splits_clips(split):
+    """Env level (#35): with sounds.split = unheard, every source of every episode of the
+    `split` scenes plays a clip of that split of the bank (8:1:1 per class, so a filter that
+    let every clip through would show train clips in ~80 % of the draws), of its class; with
+    heard, the same scenes draw train clips too."""
+
+    def clips(sound_split):
+        env = savn.make_vector_env(
+            {"env": {"sensors": ["pose"], "split": split}, "sounds": {"split": sound_split}},
+            num_envs=4,
+        )
+        out = []
+        for seed in range(6):
+            env.reset(seed=seed)
+            for i in range(env.num_envs):
+                out += [(s["clip_id"], s["class_id"]) for s in env.episode(i)["sources"]]
+        bank = env.bank
+        env.close()
+        return bank, out
+
+    bank, unheard = clips("unheard")
+    assert len(unheard) == 48
+    for clip, cls in unheard:
+        assert bank.meta[clip]["split"] == split, (clip, bank.meta[clip])
+        assert bank.class_ids[clip] == cls
+    _, heard = clips("heard")
+    assert sum(bank.meta[c]["split"] == "train" for c, _ in heard) >= len(heard) // 2
+
+
+def test_min_spacing_and_min_geodesic_reach_the_sampler():
+    """Non-default episode.min_spacing / min_geodesic hold for every sampled episode (start and
+    sources pairwise >= min_spacing apart on the graph's positions, geodesic >= min_geodesic),
+    while the defaults (1.5 m) give episodes that break both: the values reach the sampler."""
+
+    def episodes(episode_cfg):
+        env = savn.make_env({"env": {"sensors": ["pose"], "episode": episode_cfg}})
+        rows = []
+        for seed in range(24):
+            env.reset(seed=seed)
+            ep, pos = env.episode(), env.graph()["positions"]
+            pts = [pos[ep["start"]["node"]]] + [pos[s["node"]] for s in ep["sources"]]
+            pairs = [(a, b) for j, a in enumerate(pts) for b in pts[j + 1 :]]
+            gaps = [np.linalg.norm(np.subtract(a, b)) for a, b in pairs]
+            rows.append((min(gaps), ep["geodesic_distance"]))
+        env.close()
+        return np.array(rows)
+
+    strict = episodes({"min_spacing": 3.0, "min_geodesic": 5.0})
+    assert strict[:, 0].min() >= 3.0 - 1e-9 and strict[:, 1].min() >= 5.0 - 1e-9
+    loose = episodes({})
+    assert (loose[:, 0] < 3.0).any() and (loose[:, 1] < 5.0).any()
+    assert loose[:, 0].min() >= 1.5 - 1e-9 and loose[:, 1].min() >= 1.5 - 1e-9
