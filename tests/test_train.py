@@ -58,15 +58,18 @@ def test_each_agent_trains_two_updates_with_finite_losses(tmp_path, agent, extra
 
 
 def test_extractor_estimate_is_stored_once_per_step(tmp_path, extractor_ckpt):
-    """The frozen U-Net runs at rollout time only: storage keeps its estimate, which equals the
-    U-Net applied to the stored mixture, and the PPO epochs read it instead of recomputing."""
+    """The frozen U-Net runs at rollout time only: storage keeps its estimate, which is the
+    U-Net's mask for the stored class times the stored mixture (not the mixture itself), and
+    the PPO epochs read it instead of recomputing."""
     t = trainer(tmp_path, model={"agent": "extractor", "extractor_checkpoint": str(extractor_ckpt)})
     t.collect()
     obs = t.storage.obs
     mix = obs["audio"].flatten(0, 1)
-    want = t.agent.extractor.estimate(mix, obs["target_class"].flatten()).detach()
-    assert torch.allclose(obs["audio_est"].flatten(0, 1), want, atol=1e-6)
-    assert obs["audio_est"].abs().sum() > 0
+    with torch.no_grad():
+        mask = t.agent.extractor.mask(mix, obs["target_class"].flatten())
+    est = obs["audio_est"].flatten(0, 1)
+    np.testing.assert_allclose(est.numpy(), mask.numpy() * mix.numpy(), rtol=1e-5, atol=1e-6)
+    assert float((est - mix).abs().mean()) > 0.05 * float(mix.abs().mean())
 
     def unreachable(*args):
         raise AssertionError("the PPO update ran the frozen U-Net")
@@ -354,6 +357,36 @@ def test_eval_plays_each_episode_once_and_baselines(tmp_path):
     assert s2 == s
 
 
+def test_eval_plays_each_episode_once_with_a_learned_recurrent_agent(tmp_path):
+    """A recurrent agent evaluated on 3 envs (which do not divide 7 episodes) plays each
+    episode once, and greedily each episode's result is that of the episode played alone on
+    one env: the GRU state is reset at every episode start and no env's state leaks into
+    another's. The actor's weights are scaled up so the greedy choice is decisive (no
+    near-ties for rounding to flip between batch sizes)."""
+    from savn.evaluate import eval_env, evaluate
+
+    cfg = load_config(tiny(env={**TINY["env"], "max_steps": 12}))
+    torch.manual_seed(1)
+    agent = build_agent("avnav-label", cfg.model, {"audio": (2, 65, 26)}, 10)
+    with torch.no_grad():
+        agent.actor.weight.mul_(300.0)
+    env = eval_env(cfg, "val", 7, 0, 3, tmp_path)
+    s = evaluate(agent, env, 7, greedy=True, progress=False, jsonl=tmp_path / "e.jsonl")
+    rows = [json.loads(x) for x in (tmp_path / "e.jsonl").read_text().splitlines()]
+    ids = [r["episode_id"] for r in rows]
+    assert s["episodes"] == 7 and len(set(ids)) == 7
+    from savn import _sim
+
+    ds = json.loads(_sim.load_dataset_json(str(next(tmp_path.glob("val-7x2*.json.gz")))))
+    assert sorted(ids) == sorted(e["episode_id"] for e in ds["episodes"])
+    alone = eval_env(cfg, "val", 7, 0, 1, tmp_path)
+    evaluate(agent, alone, 7, greedy=True, progress=False, jsonl=tmp_path / "one.jsonl")
+    rows1 = [json.loads(x) for x in (tmp_path / "one.jsonl").read_text().splitlines()]
+    assert rows1 == rows
+    # Not a trivial agent: it neither stops at once nor always times out the same way.
+    assert len({r["num_actions"] for r in rows}) > 1
+
+
 def test_supervised_stop_head_is_moved_only_by_the_stop_loss():
     cfg = load_config(tiny(ppo={"stop_coef": 1.0}))
     agent = build_agent("avnav-label", cfg.model, {"audio": (2, 65, 26)}, 10)
@@ -447,13 +480,33 @@ def test_goal_head_trains_on_privileged_targets_and_eval_does_not_read_them(tmp_
     t = trainer(tmp_path, model={"goal_coef": 0.5})
     assert "pose" in t.cfg.env["sensors"]
     assert "goal" in t.agent.train_keys() and "goal" not in t.agent.obs_keys()
-    recs = [t.train_update() for _ in range(2)]
+    # Record, at every env step of the second update's rollout, each env's pose and its
+    # episode's target source: the stored targets are recomputed from them below.
+    seen, step = [], t.env.step
+
+    def recording_step(actions):
+        eps = [t.env.episode(i) for i in range(t.num_envs)]
+        target = [e["sources"][e["target"]]["position"][:2] for e in eps]
+        seen.append((np.array(t.obs["pose"], dtype=np.float64), np.array(target)))
+        return step(actions)
+
+    recs = [t.train_update()]
+    t.env.step = recording_step
+    recs.append(t.train_update())
     assert all(np.isfinite(r["loss/goal_loss"]) and r["loss/goal_loss"] > 0 for r in recs)
-    # The stored targets are the geometry of each env's episode: cos^2 + sin^2 = 1 and the
-    # distance term matches the straight line to the target source.
-    g = t.storage.obs["goal"][t.storage.valid]
-    assert torch.allclose(g[:, 0] ** 2 + g[:, 1] ** 2, torch.ones(len(g)), atol=1e-5)
-    assert (g[:, 2] >= 0).all()
+    # The stored targets are the geometry of each env's episode at each valid step: the
+    # bearing of the target from the agent's facing direction (heading 0 faces +y, so the
+    # facing angle is heading + pi/2 from +x; left positive) and log(1 + straight-line
+    # distance), by numpy from the recorded pose and target.
+    assert len(seen) == t.storage.steps
+    goal = t.storage.obs["goal"].numpy()
+    valid = t.storage.valid.numpy()
+    for k, (pose, target) in enumerate(seen):
+        d = target - pose[:, :2]
+        rel = np.arctan2(d[:, 1], d[:, 0]) - (pose[:, 2] + np.pi / 2)
+        want = np.stack([np.cos(rel), np.sin(rel), np.log1p(np.hypot(d[:, 0], d[:, 1]))], 1)
+        np.testing.assert_allclose(goal[k][valid[k]], want[valid[k]], atol=1e-5)
+    assert valid.sum() > 0 and np.ptp(goal[valid][:, 2]) > 0.1  # not one constant target
     without = trainer(tmp_path, name="plain")
     assert without.agent.goal_head is None and "goal" not in without.agent.train_keys()
 
@@ -511,4 +564,8 @@ def test_bench_train_reports_the_time_split_and_cache_misses(tmp_path):
     parts = res["env_s"] + res["act_s"] + res["update_s"]
     assert 0 < parts <= res["total_s"] * 1.001
     assert res["learner_frames_per_s"] >= res["frames_per_s"]
-    assert res["cache_misses"] >= 0 and res["cache_hits"] + res["cache_misses"] > 0
+    # Every env step of every env looks its observation up in the RIR cache at least once
+    # (measured: 1 to 9 lookups per env step in this setting), and after two warm-up updates
+    # some lookups hit.
+    assert res["cache_hits"] + res["cache_misses"] >= frames
+    assert res["cache_hits"] > 0
