@@ -2,6 +2,7 @@
 
 import json
 
+import pytest
 from conftest import run_savn
 from savn.cli import main
 
@@ -50,28 +51,49 @@ def test_generate_show_and_viz(tmp_path):
 
 
 def test_bench_nav_writes_json(tmp_path):
+    import time
+
     out = tmp_path / "nav.json"
-    assert (
-        main(
-            ["bench", "nav", "--envs", "4", "--steps", "50", "--threads", "1,2", "--out", str(out)]
-        )
-        == 0
-    )
+    argv = ["bench", "nav", "--envs", "4", "--steps", "50", "--threads", "1,2", "--out", str(out)]
+    t0 = time.perf_counter()
+    assert main(argv) == 0
+    wall = time.perf_counter() - t0
     res = json.loads(out.read_text())["results"]
     assert [r["threads"] for r in res] == [1, 2]
-    assert all(r["env_steps_per_s"] > 0 for r in res)
+    for r in res:
+        assert r["envs"] == 4 and r["batch_steps"] == 50
+        assert r["env_steps_per_s"] == pytest.approx(4 * r["batch_steps_per_s"])
+        # Each timed loop lies inside the command's own run: its rate is at least the steps
+        # over the whole command's wall time.
+        assert r["batch_steps_per_s"] >= 50 / wall
+        _check_rss(r["rss_bytes"])
+
+
+def _check_rss(rss: int) -> None:
+    """A resident set size of this process: at least the interpreter with numpy and the core
+    loaded (> 20 MiB), at most its peak so far (VmHWM)."""
+    with open("/proc/self/status") as f:
+        hwm = next(int(x.split()[1]) * 1024 for x in f if x.startswith("VmHWM:"))
+    assert 20 * 2**20 < rss <= hwm
 
 
 def test_bench_env_reports_the_three_regimes_and_the_numpy_reference(tmp_path):
     out = tmp_path / "env.json"
     argv = ["bench", "env", "--envs", "2", "--steps", "6", "--sensors", "audio"]
     argv += ["--sources", "2", "--ref-steps", "2", "--set", "env.audio.rays=50"]
+    import time
+
+    t0 = time.perf_counter()
     assert main([*argv, "--out", str(out)]) == 0
+    wall = time.perf_counter() - t0
     doc = json.loads(out.read_text())
     assert [r["regime"] for r in doc["results"]] == ["random", "stop-150", "warm"]
-    assert doc["numpy_audio_steps_per_s"] > 0
+    assert doc["numpy_audio_steps_per_s"] >= 2 / wall  # 2 reference steps inside the command
     for r in doc["results"]:
-        assert r["env_steps_per_s"] > 0 and r["sensors"] == ["audio"]
+        assert r["sensors"] == ["audio"] and r["batch_steps"] == 6
+        assert r["env_steps_per_s"] == pytest.approx(2 * r["batch_steps_per_s"])
+        assert r["batch_steps_per_s"] >= 6 / wall
+        _check_rss(r["rss_bytes"])
         assert r["ratio_to_numpy_audio"] == r["env_steps_per_s"] / doc["numpy_audio_steps_per_s"]
 
 

@@ -116,7 +116,11 @@ def test_sigterm_stops_both_ranks_with_exit_0_and_a_resumable_state(runs):
     # Rank 0 alone logged, once per update, frames/s summed over the ranks.
     ms = runs["metrics"]
     assert [r["update"] for r in ms] == list(range(1, runs["m"] + 1))
-    assert all(r["world_size"] == 2 and r["fps"] > 0 and "time/allreduce_s" in r for r in ms)
+    assert all(r["world_size"] == 2 and "time/allreduce_s" in r for r in ms)
+    # frames/s is the sum of the ranks' own, time/total_s their mean time: by the mean of
+    # the reciprocals >= the reciprocal of the mean, fps >= all ranks' frames / mean time.
+    for r in ms:
+        assert r["fps"] >= FRAMES_PER_UPDATE / r["time/total_s"] * (1 - 1e-9), r
 
 
 def test_resumed_update_matches_an_uninterrupted_run(runs):

@@ -7,6 +7,7 @@ Examples per test: HYPOTHESIS_PROFILE=fast (default, 25) or slow (500)."""
 from __future__ import annotations
 
 import json
+import math
 import os
 
 import numpy as np
@@ -59,18 +60,57 @@ ENV_FIELDS = [
 ]
 
 
+def _not_a_number(v) -> bool:
+    """JSON null, text, a boolean, NaN or an infinity: never a valid numeric config value."""
+    if v is None or isinstance(v, str | bool):
+        return True
+    return isinstance(v, float) and not math.isfinite(v)
+
+
+def _raises(fn) -> bool:
+    """Whether `fn()` raises a documented exception (any other exception propagates)."""
+    try:
+        fn()
+    except DOCUMENTED:
+        return True
+    return False
+
+
+# check_env_config does not run the episode section's checks (they run when an env is built):
+# a negative episode.min_spacing / source_height passes it (test_negative_episode_metres_...).
+NEGATIVE_OK_IN_CHECK = {"episode.min_spacing", "episode.source_height"}
+
+
 @given(field=st.sampled_from(ENV_FIELDS), value=numbers)
 def test_env_config_values_raise_config_errors(field, value):
+    """Every one of these fields is a count, a seed or a size in metres / pixels / degrees:
+    a non-number or a negative value must raise (other values: no undocumented exception)."""
     env: dict = {}
     cur = env
     *head, last = field.split(".")
     for k in head:
         cur = cur.setdefault(k, {})
     cur[last] = value
-    try:
-        _sim.check_env_config(json.dumps(env))
-    except DOCUMENTED:
-        pass
+    raised = _raises(lambda: _sim.check_env_config(json.dumps(env)))
+    if _not_a_number(value) or (value < 0 and field not in NEGATIVE_OK_IN_CHECK):
+        assert raised, f"env.{field} = {value!r} accepted"
+
+
+@pytest.mark.xfail(strict=True, reason="BUG (#35): config validation skips the episode checks")
+@pytest.mark.parametrize("field", sorted(NEGATIVE_OK_IN_CHECK))
+def test_negative_episode_metres_are_rejected_by_the_config_check(field):
+    """A negative episode.min_spacing / source_height passes `check_env_config` (which
+    `load_config` runs) and is named only when an env is built."""
+    key = field.split(".")[1]
+    with pytest.raises(savn.ConfigError, match=field):
+        _sim.check_env_config(json.dumps({"episode": {key: -1.0}}))
+
+
+# Fields of the sections below, by the type of their default (the oracle's view of config.py).
+INT_FIELDS = {"train.num_envs", "train.frames", "eval.episodes", "eval.num_envs",
+              "model.hidden_size", "episodes.num"}  # fmt: skip
+SPLIT_FIELDS = {"eval.split": ("train", "val", "test"), "sounds.split": ("heard", "unheard")}
+FLOAT_FIELDS = {"ppo.lr"}
 
 
 @given(
@@ -79,10 +119,50 @@ def test_env_config_values_raise_config_errors(field, value):
     value=numbers,
 )
 def test_python_config_values_raise_config_errors(section, key, value):
-    try:
-        load_config({section: {key: value}})
-    except DOCUMENTED:
-        pass
+    """An unknown key, a split outside its choices, a non-integer or non-positive count, a
+    non-number or non-positive learning rate must raise; a small positive count, a valid
+    split and a finite positive rate must not."""
+    import dataclasses
+
+    from savn.config import Config
+
+    name = f"{section}.{key}"
+    known = {f.name for f in dataclasses.fields(getattr(Config(), section))}
+    raised = _raises(lambda: load_config({section: {key: value}}))
+    if key not in known:
+        must = True
+    elif name in SPLIT_FIELDS:
+        must = value not in SPLIT_FIELDS[name]
+    elif name in INT_FIELDS:
+        # Integral floats count as integers (`num_envs: 2.0` is 2, `2.5` an error).
+        is_int = (isinstance(value, int) and not isinstance(value, bool)) or (
+            isinstance(value, float) and math.isfinite(value) and value.is_integer()
+        )
+        must = not is_int or value < 1
+        if is_int and 1 <= value <= 64:
+            must = False
+        elif is_int:
+            return  # large counts: bounds are checked later (e.g. num_envs <= 4096 by the env)
+    elif name in FLOAT_FIELDS:
+        if isinstance(value, float) and math.isinf(value) and value > 0:
+            return  # +inf: test_infinite_ppo_numbers_are_rejected
+        must = _not_a_number(value) or value <= 0
+    else:
+        raise AssertionError(f"{name}: no oracle for this field; add it above")
+    assert raised == must, f"{name} = {value!r}: {'accepted' if must else 'rejected'}"
+
+
+@pytest.mark.xfail(strict=True, reason="BUG (#35): +inf passes the `> 0` / `>= 0` checks")
+@pytest.mark.parametrize(
+    "key", ["ppo.lr", "ppo.adam_eps", "ppo.value_coef", "ppo.entropy_coef", "model.alpha"]
+)
+def test_infinite_ppo_numbers_are_rejected(key):
+    """An infinite learning rate, Adam epsilon or loss coefficient is accepted by
+    `load_config` (config.py checks `not v > 0` / `not v >= 0`, which +inf passes) and turns
+    the first update's parameters into NaN instead of naming the field."""
+    section, field = key.split(".")
+    with pytest.raises(savn.ConfigError, match=key):
+        load_config({section: {field: float("inf")}})
 
 
 @pytest.fixture(scope="module")
@@ -92,32 +172,54 @@ def venv():
     return env
 
 
+def _valid_actions(a: np.ndarray) -> bool:
+    """One integral action in 0..3 per env of the 3 (integral floats count as integers)."""
+    if a.shape != (3,):
+        return False
+    if a.dtype.kind == "f":
+        if not (np.all(np.isfinite(a)) and np.all(a == np.round(a))):
+            return False
+    elif a.dtype.kind not in "iu":
+        return False
+    return bool(np.all((a >= 0) & (a <= 3)))
+
+
 @given(
     actions=st.one_of(
         st.lists(numbers, max_size=5),
         st.integers(),
         st.floats(),
         st.lists(st.integers(min_value=-(2**63), max_value=2**63 - 1), min_size=3, max_size=3),
+        st.lists(st.integers(min_value=0, max_value=3), min_size=3, max_size=3),
     )
 )
 def test_actions_raise_action_errors(venv, actions):
+    """Exactly the arrays of three integral actions in 0..3 are stepped; anything else raises."""
     try:
         a = np.asarray(actions)
     except (ValueError, OverflowError):
         return
-    try:
-        venv.step(a)
-    except DOCUMENTED:
-        pass
+    raised = _raises(lambda: venv.step(a))
+    assert raised != _valid_actions(a), f"actions {actions!r}: raised {raised}"
 
 
 @given(n=numbers)
 def test_num_envs_raises_savn_errors(n):
+    """An integer (or integral float, not a bool) in 1..4096 makes a batch of that many envs;
+    anything else raises."""
+    valid = (
+        not isinstance(n, bool | str | type(None))
+        and math.isfinite(n)
+        and float(n).is_integer()
+        and 1 <= n <= 4096
+    )
     try:
         env = savn.make_vector_env({"env": {"sensors": ["pose"]}}, num_envs=n)
     except DOCUMENTED:
+        assert not valid, f"num_envs = {n!r} rejected"
         return
-    assert 1 <= env.num_envs <= 4096
+    assert valid, f"num_envs = {n!r} accepted"
+    assert env.num_envs == int(n)
     env.close()
 
 
@@ -134,27 +236,33 @@ SCENE_PATHS = [
     ("version",),
     ("id",),
 ]
+TEXT_PATHS = {"material", "kind", "name", "id"}
 
 
 @given(path=st.sampled_from(SCENE_PATHS), value=numbers)
 def test_scene_json_values_raise_scene_errors(path, value):
+    """A non-number (or non-finite number) where the scene format has a number, a non-string
+    where it has a name, any version but 1: raises."""
     doc = json.loads(savn.scene.shoebox(4, 3, 2.5).to_json())
     cur = doc
     for k in path[:-1]:
         cur = cur[k]
     cur[path[-1]] = value
-    try:
-        savn.scene.from_json(json.dumps(doc))
-    except DOCUMENTED:
-        pass
+    raised = _raises(lambda: savn.scene.from_json(json.dumps(doc)))
+    if path[-1] in TEXT_PATHS:
+        must = not isinstance(value, str)
+    elif path == ("version",):
+        must = not (isinstance(value, int) and not isinstance(value, bool) and value == 1)
+    else:
+        must = _not_a_number(value)
+    if must:
+        assert raised, f"scene {path} = {value!r} accepted"
 
 
 @given(text=st.text(max_size=200))
 def test_scene_json_text_raises_scene_errors(text):
-    try:
-        savn.scene.from_json(text)
-    except DOCUMENTED:
-        pass
+    """No text of 200 characters is a scene (a scene's JSON is longer): always an error."""
+    assert _raises(lambda: savn.scene.from_json(text))
 
 
 @given(
@@ -163,10 +271,11 @@ def test_scene_json_text_raises_scene_errors(text):
     h=st.floats(min_value=-1, max_value=100),
 )
 def test_shoebox_sizes_raise_savn_errors(w, d, h):
-    try:
-        savn.scene.shoebox(w, d, h)
-    except DOCUMENTED:
-        pass
+    """A non-finite or non-positive size raises (a positive one may still be too small or
+    too large: no other exception then)."""
+    raised = _raises(lambda: savn.scene.shoebox(w, d, h))
+    if not math.isfinite(w) or min(w, d, h) <= 0:
+        assert raised, (w, d, h)
 
 
 @pytest.fixture(scope="module")
@@ -180,16 +289,19 @@ def room():
     heading=st.floats(allow_nan=True, allow_infinity=True),
 )
 def test_rir_arguments_raise_savn_errors(room, src, rcv, heading):
+    """A non-finite source coordinate or heading raises."""
     cfg = json.dumps({"rays": 0, "ism_order": 1})
-    try:
-        _sim.acoustics_rir(room, tuple(src), tuple(rcv), heading, config_json=cfg)
-    except DOCUMENTED:
-        pass
+    raised = _raises(
+        lambda: _sim.acoustics_rir(room, tuple(src), tuple(rcv), heading, config_json=cfg)
+    )
+    if not all(math.isfinite(v) for v in (*src, heading)):
+        assert raised, (src, heading)
 
 
 @given(x=st.floats(allow_nan=True, allow_infinity=True), y=st.floats())
 def test_nearest_node_arguments(room, x, y):
-    try:
+    """Finite coordinates give a node of the graph; a non-finite one raises."""
+    if math.isfinite(x) and math.isfinite(y):
         assert 0 <= room.nearest_node(x, y) < room.num_nodes
-    except DOCUMENTED:
-        pass
+    else:
+        assert _raises(lambda: room.nearest_node(x, y)), (x, y)

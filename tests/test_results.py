@@ -423,9 +423,9 @@ def repro(tmp_path_factory):
     cfg.write_text(yaml.safe_dump(TINY))
     from savn.reproduce import Reproduction
 
-    def make():
+    def make(out=d / "out"):
         return Reproduction(
-            d / "out",
+            out,
             16,
             1,
             ["2-heard"],
@@ -464,15 +464,19 @@ def test_reproduce_runs_end_to_end_and_a_second_call_redoes_nothing(repro):
             assert p.stat().st_mtime_ns == t, f"{p} was rewritten"
 
 
-def test_reproduce_resumes_only_what_is_missing(repro):
-    out = repro["dir"]
+def test_reproduce_resumes_only_what_is_missing(repro, tmp_path):
+    # On a copy: the module's reproduction stays as it was for the tests that read it.
+    import shutil
+
+    out = tmp_path / "out"
+    shutil.copytree(repro["dir"], out)
     rd = out / "runs" / "2-heard" / "avnav-label" / "seed0"
     metrics = (rd / "metrics.jsonl").read_text()
     (rd / "done.json").unlink()  # as if interrupted after its last checkpoint
     ev = out / "eval" / "2-heard" / "avnav-label-seed0.json"
     before = json.loads(ev.read_text())
     ev.unlink()
-    r = repro["make"]()
+    r = repro["make"](out)
     r.run()
     ran = [line for line in r.log if line.startswith("ran")]
     assert ran == ["ran train 2-heard avnav-label seed 0", "ran eval 2-heard avnav-label seed 0"]
@@ -600,10 +604,32 @@ def test_viz_tsne_scores_and_png(tmp_path):
     assert set(res["features"]) == {"gru", "audio"}
     for sc in res["features"].values():
         assert sc["points"] > 20 and sc["class_sets"] >= 2
-        assert -1.0 <= sc["silhouette"] <= 1.0
-        assert 0.0 <= sc["knn_accuracy"] <= 1.0
+        # Computed (not the NaN of too few points or groups); what the scores mean is
+        # checked on constructed clusters in test_cluster_scores_on_known_clusters.
+        assert np.isfinite(sc["silhouette"]) and np.isfinite(sc["knn_accuracy"])
+        assert 1.0 / sc["class_sets"] <= sc["chance"] < 1.0
     w, h = _png_size(out)
     assert (w, h) == (int((7.5 * 2 + 3.5) * 100), 650)
+
+
+def test_cluster_scores_on_known_clusters():
+    """Four class sets, each a tight cone of directions (cosine distance) around its own axis:
+    silhouette near 1 and the k-NN (grouped by episode) classifies every point; the same
+    points with the labels shuffled: silhouette near 0, k-NN near chance (1/4)."""
+    from savn.viz.tsne import cluster_scores
+
+    rng = np.random.default_rng(0)
+    per, dim = 60, 16
+    axes = np.eye(dim)[:4] * 10.0
+    x = np.concatenate([axes[c] + rng.normal(size=(per, dim)) * 0.3 for c in range(4)])
+    labels = [f"set{c}" for c in range(4) for _ in range(per)]
+    groups = np.tile(np.arange(per) // 6, 4)  # 10 "episodes", each holding every class set
+    sc = cluster_scores(x, labels, groups)
+    assert sc["points"] == 240 and sc["class_sets"] == 4 and sc["chance"] == 0.25
+    assert sc["silhouette"] > 0.9 and sc["knn_accuracy"] == 1.0
+    shuffled = list(rng.permutation(labels))
+    sc = cluster_scores(x, shuffled, groups)
+    assert abs(sc["silhouette"]) < 0.1 and sc["knn_accuracy"] < 0.45
 
 
 def test_viz_episode_writes_gif_png_and_wav(repro, tmp_path):

@@ -290,5 +290,7 @@ def test_viz_view_and_bench_vision_commands(tmp_path):
     assert _cli([*argv, "--reference-frames", "3", "--json", str(js)]) == 0
     rep = json.loads(js.read_text())
     assert [r["threads"] for r in rep["results"]] == [1, 2]
-    assert all(r["fps"] > 0 for r in rep["results"])
+    for r in rep["results"]:  # frames rendered over at least the 0.05 s asked for
+        assert r["frames"] > 0 and r["seconds"] >= 0.05
+        assert r["fps"] == pytest.approx(r["frames"] / r["seconds"], rel=0.02, abs=0.1)
     assert all(r["depth_agreement_vs_numpy"] > 0.999 for r in rep["results"])
