@@ -17,6 +17,14 @@ def default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a live process, from /proc (Linux): a measure of how far a
+    child got that does not depend on how busy the machine is (wall time does)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 # Small, fast training settings: two single-room train scenes, cheap acoustics, 2 envs x 8
 # steps (tests/test_train.py, tests/test_distributed.py, tests/test_crash_safe.py).
 TINY_TRAIN = {
@@ -47,6 +55,20 @@ def tiny_train(**sections) -> dict:
     for sec, vals in sections.items():
         d.setdefault(sec, {}).update(vals)
     return d
+
+
+@pytest.fixture(autouse=True)
+def _restore_torch_threads():
+    """`Trainer` sets torch's process-global intra-op thread count (train.torch_threads, or
+    the measured best); every test gets the count back that it started with, so no test's
+    result depends on which tests ran before it in the process."""
+    torch = sys.modules.get("torch")
+    n = torch.get_num_threads() if torch is not None else None
+    yield
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        # Not imported before the test: torch's default is the cores of this process.
+        torch.set_num_threads(n if n is not None else max(1, len(os.sched_getaffinity(0))))
 
 
 @pytest.fixture

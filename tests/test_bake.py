@@ -11,7 +11,7 @@ import sys
 import time
 
 import numpy as np
-from conftest import default_sigint
+from conftest import cpu_seconds, default_sigint
 from savn import bake
 from savn.cli import main
 from savn.envs import make_vector_env
@@ -118,7 +118,13 @@ def test_ctrl_c_during_a_bake_leaves_no_file(tmp_path):
         assert p.poll() is None, p.stderr.read()
         assert time.monotonic() < deadline, "the bake never started"
         time.sleep(0.05)
-    time.sleep(0.5)
+    # Into the bake by CPU seconds of the child, not by wall time (a loaded machine stretches
+    # the latter): 0.3 CPU s after the file appeared, of a bake that needs tens of them.
+    cpu = cpu_seconds(p.pid)
+    while cpu_seconds(p.pid) < cpu + 0.3:
+        assert p.poll() is None, "the bake ended before the signal; make it longer"
+        assert time.monotonic() < deadline, "the bake made no progress"
+        time.sleep(0.02)
     p.send_signal(signal.SIGINT)
     rc = p.wait(timeout=300)
     err = p.stderr.read()

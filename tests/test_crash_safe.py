@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -16,7 +15,7 @@ import time
 import pytest
 import torch
 import yaml
-from conftest import ROOT, tiny_train
+from conftest import ROOT, cpu_seconds, tiny_train
 from savn.config import load_config
 from savn.rl.checkpoint import load_checkpoint
 
@@ -36,9 +35,11 @@ def test_sigkill_at_several_moments_then_resume_ends_like_an_uninterrupted_run(t
     base = [sys.executable, "-m", "savn", "train", "--config", str(tmp_path / "tiny.yaml")]
     base += ["--run-dir", str(run), "--no-progress"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    rng = random.Random(14)
     metrics = run / "metrics.jsonl"
-    for i, k in enumerate((2, 5, 8)):  # kill once update k is logged, plus 0-0.25 s
+    # Kill once update k is logged, plus `extra` CPU seconds of the child: at once, and a
+    # fraction of an update further (inside the next rollout or checkpoint). CPU seconds, not
+    # a wall-clock sleep, so the moments do not move with the machine's load.
+    for i, (k, extra) in enumerate(((2, 0.0), (5, 0.15), (8, 0.3))):
         proc = subprocess.Popen(
             [*base, *(["--resume"] if i else [])],
             stdout=subprocess.PIPE,
@@ -53,7 +54,9 @@ def test_sigkill_at_several_moments_then_resume_ends_like_an_uninterrupted_run(t
         if lines(metrics) < k:
             proc.kill()
             pytest.fail(f"update {k} not logged in time:\n{proc.communicate()[0][-3000:]}")
-        time.sleep(rng.uniform(0.0, 0.25))
+        cpu = cpu_seconds(proc.pid)
+        while cpu_seconds(proc.pid) < cpu + extra and proc.poll() is None:
+            time.sleep(0.005)
         proc.kill()
         out, _ = proc.communicate()
         assert proc.returncode == -signal.SIGKILL, out[-3000:]  # killed, not finished

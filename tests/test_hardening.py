@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import savn
-from conftest import default_sigint
+from conftest import cpu_seconds, default_sigint
 from savn import _sim, cli, episodes
 from savn.config import load_config
 from savn.envs import SavnVectorEnv
@@ -286,7 +286,10 @@ def test_one_env_from_several_threads_gives_a_clear_error():
         t.start()
     for t in threads:
         t.join()
-    assert all(isinstance(e, savn.SavnError) and "two threads" in str(e) for e in errors), errors
+    # Whether the threads' calls overlapped is up to the scheduler (none may have): every
+    # error that did occur is the clear one, never PyO3's "Already borrowed" or a panic.
+    bad = [e for e in errors if not (isinstance(e, savn.SavnError) and "two threads" in str(e))]
+    assert not bad, bad
     # Deterministically: while one call holds the env, another gets the error.
     assert env._busy.acquire(blocking=False)
     with pytest.raises(savn.SavnError, match="two threads at once"):
@@ -301,10 +304,16 @@ def test_bench_soak_reports_rss_and_cache(tmp_path, capsys):
     assert cli.main([*argv, "--set", "env.sensors=[pose]"]) == 0
     res = json.loads(out.read_text())
     assert [r["env_steps"] for r in res["reports"]] == [20, 40, 60]
-    assert all(r["rss_bytes"] > 0 for r in res["reports"])
-    # Linux splits RSS into what the process holds and mapped files (bakes, libraries).
-    assert all(0 < r["rss_anon_bytes"] < r["rss_bytes"] for r in res["reports"])
-    assert all(r["rss_file_bytes"] > 0 for r in res["reports"])
+    with open("/proc/self/status") as f:  # this process's peak RSS so far
+        hwm = next(int(x.split()[1]) * 1024 for x in f if x.startswith("VmHWM:"))
+    for r in res["reports"]:
+        # This process (interpreter, numpy, the core: > 20 MiB), at most its peak; Linux
+        # splits it into what the process holds and mapped files (bakes, libraries), which
+        # add up to it (measured at slightly different moments: within 8 MiB).
+        assert 20 * 2**20 < r["rss_bytes"] <= hwm
+        assert 0 < r["rss_anon_bytes"] < r["rss_bytes"] and r["rss_file_bytes"] > 0
+        total = r["rss_anon_bytes"] + r["rss_file_bytes"]
+        assert abs(total - r["rss_bytes"]) < 8 * 2**20, r
     assert res["cache_within_budget"]
     assert "RSS drift" in capsys.readouterr().out
 
@@ -324,12 +333,6 @@ print("go", flush=True)
 savn.scene.from_json(text, grid_size=0.2, agent_radius=0.05)  # ~900k cells x 4000 walls
 print("finished", flush=True)
 """
-
-
-def _cpu_seconds(pid: int) -> float:
-    """User + system CPU time of a live process, from /proc (Linux)."""
-    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 # A million rays for 4 s of RIR in a furnished-free 20 x 15 m hall: minutes of ray tracing.
@@ -361,9 +364,9 @@ def test_ctrl_c_interrupts_a_long_core_call(code):
         preexec_fn=default_sigint,
     )
     assert p.stdout.readline().strip() == "go"
-    while _cpu_seconds(p.pid) < 1.0:  # well inside the core call (it needs > 40 CPU s)
+    while cpu_seconds(p.pid) < 1.0:  # well inside the core call (it needs > 40 CPU s)
         time.sleep(0.05)
-    cpu_at_signal = _cpu_seconds(p.pid)
+    cpu_at_signal = cpu_seconds(p.pid)
     p.send_signal(signal.SIGINT)
     deadline = time.monotonic() + 600
     while True:
@@ -371,7 +374,7 @@ def test_ctrl_c_interrupts_a_long_core_call(code):
         if pid:
             break
         if time.monotonic() > deadline:
-            cpu = _cpu_seconds(p.pid) - cpu_at_signal
+            cpu = cpu_seconds(p.pid) - cpu_at_signal
             p.kill()
             pytest.fail(f"no exit 600 s after SIGINT ({cpu:.1f} CPU s spent since)")
         time.sleep(0.05)
@@ -408,16 +411,35 @@ def test_ctrl_c_during_a_trace_caches_nothing_partial():
     def interrupted_render() -> dict:
         # Python's own handler, also when pytest runs in a background job (SIGINT ignored).
         old = signal.signal(signal.SIGINT, signal.default_int_handler)
-        timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT))
-        timer.start()
-        t0 = time.monotonic()
+        started = slow.cache_stats()["misses"]
+        stop = threading.Event()
+
+        def interrupt_once_tracing():
+            # The render has begun once it counted a cache miss (its clip spectrum, then the
+            # trace): the signal lands inside the call, however slowly this machine runs it.
+            try:
+                while not stop.is_set() and slow.cache_stats()["misses"] == started:
+                    stop.wait(0.01)
+            except BaseException as e:  # noqa: BLE001  (reported below; interrupt anyway)
+                watch_errors.append(e)
+            if not stop.is_set():
+                stop.wait(0.2)  # into the trace (it needs minutes of CPU)
+                os.kill(os.getpid(), signal.SIGINT)
+
+        watch_errors: list[BaseException] = []
+        watcher = threading.Thread(target=interrupt_once_tracing)
+        cpu0 = time.process_time()
+        watcher.start()
         try:
             with pytest.raises(KeyboardInterrupt):
                 slow.render(**args)  # ~ 6 min of tracing at one core
         finally:
-            timer.cancel()
+            stop.set()
+            watcher.join()
             signal.signal(signal.SIGINT, old)
-        assert time.monotonic() - t0 < 60
+        assert not watch_errors, watch_errors
+        # CPU, not wall, seconds: the interrupt ends the trace within a few ms of its CPU.
+        assert time.process_time() - cpu0 < 30
         return slow.cache_stats()
 
     first = interrupted_render()

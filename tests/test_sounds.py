@@ -298,9 +298,11 @@ def test_synth_bank_shape_determinism_distinct(synth):
 def test_synth_bank_is_fast():
     import time
 
-    t = time.perf_counter()
+    # CPU seconds of this process (all its threads), not wall time: a busy machine slows
+    # the wall clock, not the work.
+    t = time.process_time()
     sounds.synth_bank(seed=3)
-    assert time.perf_counter() - t < 10.0  # measured about 1 s on one shared core
+    assert time.process_time() - t < 10.0  # measured about 1 s on one shared core
 
 
 def _mean_power_spectra(clips, n_fft=512, hop=256, bands=64):
