@@ -119,7 +119,7 @@ def test_ctrl_c_during_a_bake_leaves_no_file(tmp_path):
         assert time.monotonic() < deadline, "the bake never started"
         time.sleep(0.05)
     # Into the bake by CPU seconds of the child, not by wall time (a loaded machine stretches
-    # the latter): 0.3 CPU s after the file appeared, of a bake that needs tens of them.
+    # the latter): 0.3 CPU s after the file appeared (this was a 0.5 s sleep).
     cpu = cpu_seconds(p.pid)
     while cpu_seconds(p.pid) < cpu + 0.3:
         assert p.poll() is None, "the bake ended before the signal; make it longer"
