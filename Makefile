@@ -11,7 +11,7 @@ LINT_STAMP := $(VENV)/.lint-stamp
 RUST_SRC  := $(shell find crates -name '*.rs' -o -name Cargo.toml) Cargo.toml Cargo.lock pyproject.toml
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: help setup run test lint fmt rust-test py-test bench clean
+.PHONY: help setup run test lint fmt rust-test py-test bench mutants clean
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 12
@@ -67,6 +67,12 @@ py-test: setup ## pytest (after building the extension)
 
 # All tests: lint, Rust, Python. pytest exits 5 when it collects nothing, which fails here too.
 test: lint rust-test py-test ## everything CI runs: lint, rust-test, py-test
+
+# Hand-made mutation testing of the learning code (docs/testing.md): each mutant applied to a
+# temporary copy of python/savn, tests/test_algorithms.py run against it. About 35 x 10-60 s;
+# not part of `make test`.
+mutants: setup ## mutation testing of PPO, GAE and the extractor path (slow; docs/testing.md)
+	$(VENV)/bin/python scripts/mutants.py --json mutants.json
 
 bench: setup ## savn bench nav
 	$(VENV)/bin/savn bench nav
