@@ -11,7 +11,9 @@
 # - the supervised Stop head and the privileged goal head (training only; docs/training.md);
 # - a supervised warm-up of 48 000 random-walk frames before PPO (counted in train.frames):
 #   perception, GRU, goal and Stop heads trained on the privileged targets, no action imitated;
-# - SoundSpaces' Replica PPO values except entropy 0.02 (as the sanity run).
+# - SoundSpaces' Replica PPO values except entropy 0.02 (as the sanity run) and a 3x learning
+#   rate (7.5e-4, decayed linearly as SoundSpaces' 2.5e-4).
+# Measured at 240 k frames it does not yet reach issue #15's target (RESULTS.md).
 run_dir: runs/table1
 env:
   scenes: {name: procedural, seed: 0, train: 9, val: 4, test: 5, kinds: [room, hotel]}
@@ -21,7 +23,7 @@ env:
   seed: 0
 sounds: {bank: esc50, split: heard}
 model: {agent: avnav-label, visual: [], goal_coef: 0.25}
-ppo: {entropy_coef: 0.02}
+ppo: {entropy_coef: 0.02, lr: 7.5e-4}
 warmup: {frames: 48000, epochs: 6}
 train:
   frames: 1000000

@@ -6,6 +6,7 @@ loss it trains, resume after it without redoing it, and refuse configs it cannot
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -76,3 +77,49 @@ def test_warmup_frames_count_in_the_budget_and_resume_skips_it(tmp_path):
 def test_bad_warmup_config_is_named(sections, match):
     with pytest.raises(ConfigError, match=match):
         load_config(tiny(train=TRAIN, **sections))
+
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED = sorted((REPO / "configs").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+@pytest.mark.parametrize("setting", ["2-heard", "3-unheard"])
+def test_shipped_configs_load_with_every_setting(path, setting):
+    from savn.commands.train import setting_overrides
+
+    cfg = load_config(path, setting_overrides(setting))
+    assert cfg.env["episode"]["num_sources"] == int(setting[0])
+    assert cfg.sounds.split == setting.split("-")[1]
+
+
+def test_table1_recipe_is_the_measured_one_and_trains_on_a_tiny_budget(tmp_path):
+    """configs/table1.yaml: ESC-50, goal head, the warm-up and the 3x learning rate of
+    RESULTS.md's best 240 k-frame run; shrunk to seconds (synthetic bank: CI's ESC-50 test
+    lives in test_sounds.py), it warms up and trains."""
+    from savn.train import Trainer
+
+    cfg = load_config(REPO / "configs" / "table1.yaml")
+    assert cfg.sounds.bank == "esc50" and cfg.model.goal_coef > 0
+    assert cfg.warmup.frames == 48000 and cfg.ppo.lr == pytest.approx(7.5e-4)
+    small = tiny(
+        model={"agent": "avnav-label", "visual": [], "goal_coef": cfg.model.goal_coef},
+        ppo={"entropy_coef": cfg.ppo.entropy_coef, "lr": cfg.ppo.lr},
+        warmup={"frames": 16, "epochs": 1},
+        train={"frames": 48},
+    )
+    t = Trainer(load_config(small), tmp_path / "t1", progress=False)
+    t.run()
+    assert t.warmed_up and t.frames == 48 and t.update == 2
+
+
+def test_a_missing_esc50_bank_names_the_command_that_prepares_it(tmp_path):
+    from conftest import run_savn
+
+    r = run_savn(
+        ["train", "--config", str(REPO / "configs" / "table1.yaml"), "--run-dir", "r"],
+        cwd=tmp_path,
+    )
+    assert r.returncode != 0
+    assert "savn data esc50" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "r" / "metrics.jsonl").exists()
