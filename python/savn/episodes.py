@@ -55,3 +55,35 @@ def sample(
     """`num` episodes of `split` without writing a dataset: all on scene index `scene` of the
     split if given, else round-robin over its scenes."""
     return json.loads(_sim.sample_episodes_json(*_request(cfg, split, num, seed), scene=scene))
+
+
+def label(index: int, episode: dict) -> str:
+    """How an episode is named to a user: its index in its dataset and its id (a generated
+    episode's id is `scene << 32 | index`, so the two differ except on the first scene)."""
+    return f"episode {index} (id {int(episode['episode_id'])})"
+
+
+def find(episodes: list[dict], n: int, flag: str = "--episode", where=None) -> tuple[int, dict]:
+    """(index, episode) of `n`, which may be an episode id or an index into `episodes`: the
+    two agree where both exist (a generated dataset); where they name different episodes, or
+    neither, a ConfigError naming `flag`, the dataset `where` and what each would mean."""
+    from savn import ConfigError
+
+    n = int(n)
+    by_id = [i for i, e in enumerate(episodes) if int(e["episode_id"]) == n]
+    at = ": " if where is None else f" of {where}: "
+    if len(by_id) > 1:
+        raise ConfigError(f"{flag} {n}: {len(by_id)} episodes have that id{at}ambiguous")
+    if by_id and 0 <= n < len(episodes) and by_id[0] != n:
+        raise ConfigError(
+            f"{flag} {n}: ambiguous{at}it is the id of {label(by_id[0], episodes[by_id[0]])} "
+            f"and the index of {label(n, episodes[n])}; for the latter pass its id "
+            f"{int(episodes[n]['episode_id'])}, for the former its index {by_id[0]}"
+        )
+    if by_id:
+        return by_id[0], episodes[by_id[0]]
+    if 0 <= n < len(episodes):
+        return n, episodes[n]
+    ids = [int(e["episode_id"]) for e in episodes]
+    span = f"indices 0..{len(episodes) - 1}, ids {min(ids)}..{max(ids)}" if ids else "no episodes"
+    raise ConfigError(f"{flag} {n}: no such episode index or id{at}{span}")

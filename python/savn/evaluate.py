@@ -5,6 +5,12 @@ The evaluation set is a dataset sampled deterministically from (config, split, n
 episodes, seed) by the Rust core and written under the run directory; the env plays it in
 sequential order (env i plays episodes i, i + N, i + 2N, ...), and each env counts only the
 episodes that belong to it, so nothing is played twice whatever N is.
+
+Each per-episode row records what the agent did: `actions`, one digit per action (0 Stop,
+1 MoveForward, 2 TurnLeft, 3 TurnRight), and `poses`, the core's pose before each action and
+after the last (`num_actions + 1` entries), each `[node, x, y, heading]`: the graph node, its
+position in metres and the heading in quarter turns (0 faces +y, each TurnLeft adds 1), read
+from the env's state, not replayed; `start` is the first pose as `{node, heading}`.
 """
 
 from __future__ import annotations
@@ -199,6 +205,28 @@ def _summary(rows: list[dict]) -> dict:
     return s
 
 
+class PoseRecorder:
+    """The core's pose of every env, read from its resumable state (`get_state()`: a few
+    microseconds a step) with each scene's node positions: `[node, x, y, heading]`."""
+
+    def __init__(self, env):
+        self.env = env
+        self.positions = [
+            np.asarray(s.graph()["positions"], dtype=np.float64) for s in env.scenes()
+        ]
+
+    def poses(self) -> list[list]:
+        import json
+
+        out = []
+        for e in json.loads(self.env.get_state())["envs"]:
+            st = e["env"]
+            node, heading = int(st["pose"]["node"]), int(st["pose"]["heading"])
+            x, y = self.positions[int(st["scene_index"])][node][:2]
+            out.append([node, round(float(x), 4), round(float(y), 4), heading])
+        return out
+
+
 def evaluate(
     agent,
     env,
@@ -213,7 +241,8 @@ def evaluate(
 ) -> dict:
     """Plays each of the first `episodes` episodes of `env`'s sequential dataset once.
     Returns the summary (means and standard errors); writes one JSON line per episode to
-    `jsonl` (a path) when given. `on_step(obs, info, actions, runner)` is called each step."""
+    `jsonl` (a path) when given, with its actions and poses (module docstring).
+    `on_step(obs, info, actions, runner)` is called each step."""
     from tqdm import tqdm
 
     n = env.num_envs
@@ -224,6 +253,10 @@ def evaluate(
         agent.eval()
     obs, info = env.reset(seed=seed)
     starts: list[dict | None] = [None] * n
+    acts: list[list[int]] = [[] for _ in range(n)]
+    poses: list[list[list]] = [[] for _ in range(n)]
+    rec = PoseRecorder(env)
+    now = rec.poses()
     rows: list[dict] = []
     bar = tqdm(total=episodes, desc="eval", unit="ep", disable=not progress, leave=False)
     while len(rows) < episodes:
@@ -237,13 +270,21 @@ def evaluate(
                     "optimal_actions": ep["optimal_actions"],
                     "num_sources": len(ep["sources"]),
                     "target_class": int(info["target_class"][i]),
+                    "start": {"node": now[i][0], "heading": now[i][3]},
                 }
+                acts[i], poses[i] = [], [now[i]]
             else:
                 starts[i] = None
         actions = runner.act(obs, info, greedy)
         if on_step is not None:
             on_step(obs, info, actions, runner)
         obs, _, term, trunc, info = env.step(actions)
+        # After a step an ended episode keeps its final pose until the next step resets it.
+        now = rec.poses()
+        for i in range(n):
+            if starts[i] is not None:
+                acts[i].append(int(actions[i]))
+                poses[i].append(now[i])
         for i in np.flatnonzero(term | trunc):
             if starts[i] is None:
                 continue
@@ -253,6 +294,8 @@ def evaluate(
             row["num_actions"] = int(info["num_actions"][i])
             row["collisions"] = int(info["collisions"][i])
             row["stopped"] = bool(term[i])
+            row["actions"] = "".join(map(str, acts[i]))
+            row["poses"] = poses[i]
             rows.append(row)
             done_count[i] += 1
             starts[i] = None

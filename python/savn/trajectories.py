@@ -1,12 +1,10 @@
-"""What an agent did on each evaluation episode, kept small enough to store for every episode:
-the action string (one digit per action, 0 Stop 1 MoveForward 2 TurnLeft 3 TurnRight), replayed
-on the scene's navigability graph into poses when a picture needs them.
-
-`evaluate_recorded` is `savn.evaluate.evaluate` plus, per JSONL row, `actions`, the start
-pose, and `same_room` (the target lies in the start room). `replay` follows the core's
-movement rule (MoveForward along the graph edge the agent faces, else a collision in place;
-turns change the heading by 90 degrees), and the tests check it against the env's own path
-length and collision count.
+"""What an agent did on each evaluation episode: `savn.evaluate.evaluate` records, per JSONL
+row, the action string (one digit per action, 0 Stop 1 MoveForward 2 TurnLeft 3 TurnRight), the
+start pose and the core's poses; `evaluate_recorded` adds `same_room` (the target lies in the
+start room). `replay` follows the core's movement rule (MoveForward along the graph edge the
+agent faces, else a collision in place; turns change the heading by 90 degrees): it gives the
+poses of rows recorded before poses were, and the tests check it against the recorded poses
+and the env's own path length and collision count.
 """
 
 from __future__ import annotations
@@ -94,36 +92,6 @@ def same_room(scene, episode: dict, scene_json: dict | None = None) -> bool:
     return room_index(sj, start) == room_index(sj, tgt[:2])
 
 
-class ActionRecorder:
-    """An `on_step` callback for `evaluate`: the actions of each episode, by episode id. Each
-    id keeps its first play only (an env past its quota may replay an early episode)."""
-
-    def __init__(self, env):
-        self.env = env
-        self.current: list[tuple[int, list] | None] = [None] * env.num_envs
-        self.actions: dict[int, list[int]] = {}
-
-    def __call__(self, obs, info, actions, runner) -> None:
-        for i in range(self.env.num_envs):
-            if info["is_first"][i]:
-                self._close(i)
-                eid = int(self.env.episode(i)["episode_id"])
-                self.current[i] = (eid, [])
-            if self.current[i] is not None:
-                self.current[i][1].append(int(actions[i]))
-
-    def _close(self, i: int) -> None:
-        cur = self.current[i]
-        if cur is not None and cur[0] not in self.actions:
-            self.actions[cur[0]] = cur[1]
-        self.current[i] = None
-
-    def finish(self) -> dict[int, list[int]]:
-        for i in range(self.env.num_envs):
-            self._close(i)
-        return self.actions
-
-
 def load_dataset(path) -> dict:
     from savn import _sim
 
@@ -144,14 +112,14 @@ def evaluate_recorded(
     greedy: bool = False,
     progress: bool = True,
 ) -> dict:
-    """`evaluate` on the (config, split, episodes, seed) evaluation set, with each JSONL row
-    extended by `actions`, `start` and `same_room`. Returns the summary plus `dataset`."""
+    """`evaluate` on the (config, split, episodes, seed) evaluation set (whose rows hold each
+    episode's actions and poses), with each JSONL row extended by `same_room`. Returns the
+    summary plus `dataset` (the evaluation set's path) and `env`."""
     from savn.evaluate import eval_dataset, eval_env, evaluate
     from savn.fileio import write_jsonl
 
     path = eval_dataset(cfg, split, episodes, seed, data_dir)
     env = eval_env(cfg, split, episodes, seed, num_envs, data_dir)
-    rec = ActionRecorder(env)
     jsonl = Path(jsonl)
     summary = evaluate(
         agent,
@@ -162,19 +130,14 @@ def evaluate_recorded(
         greedy=greedy,
         progress=progress,
         jsonl=jsonl,
-        on_step=rec,
     )
     env.close()
-    acts = rec.finish()
     eps = {int(e["episode_id"]): e for e in load_dataset(path)["episodes"]}
     scenes = scenes_by_id(cfg.env, split)
     sj = {k: json.loads(s.to_json()) for k, s in scenes.items()}
     rows = [json.loads(line) for line in jsonl.read_text().splitlines() if line.strip()]
     for r in rows:
         ep = eps[int(r["episode_id"])]
-        a = acts.get(int(r["episode_id"]), [])[: int(r["num_actions"])]
-        r["actions"] = "".join(map(str, a))
-        r["start"] = ep["start"]
         r["same_room"] = bool(same_room(scenes[ep["scene_id"]], ep, sj[ep["scene_id"]]))
     write_jsonl(jsonl, rows)
     summary["dataset"] = str(path)

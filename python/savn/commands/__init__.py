@@ -65,3 +65,28 @@ def positive_int(text: str) -> int:
 def nonneg_int(text: str) -> int:
     """argparse type: an integer >= 0."""
     return _int_arg(text, 0, ">= 0")
+
+
+def device_arg(name: str, flag: str = "--device"):
+    """The torch device a command's `--device` names (auto, cpu, cuda[:N]), checked against
+    this machine: a ConfigError naming `flag` (not the config field the flag may set)."""
+    import torch
+
+    from savn import ConfigError
+
+    text = str(name)
+    kind, _, index = text.partition(":")
+    if text not in ("auto", "cpu") and not (kind == "cuda" and (not index or index.isdigit())):
+        raise ConfigError(f"{flag} {text!r}: expected auto, cpu or cuda[:N]")
+    if text == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if kind == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError(
+                f"{flag} {text}: CUDA is not available on this machine (use {flag} cpu or auto)"
+            )
+        if index and int(index) >= torch.cuda.device_count():
+            raise ConfigError(
+                f"{flag} {text}: this machine has {torch.cuda.device_count()} CUDA device(s)"
+            )
+    return torch.device(text)

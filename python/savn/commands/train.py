@@ -69,7 +69,9 @@ def register(groups) -> None:
         help="evaluate an agent: SR, SPL, SNA on a split",
         description="Evaluate a checkpoint (or a run directory: its best checkpoint and its "
         "config) or a baseline on a split; every episode of the evaluation set is played "
-        "exactly once. Writes per-episode JSONL and a summary JSON.",
+        "exactly once. Writes a summary JSON and per-episode JSONL beside it whose rows hold "
+        "the metrics, the actions and the poses ([node, x, y, heading] before each action and "
+        "after the last), for `savn viz trajectory` and `savn viz failures`.",
     )
     add_config_args(p)
     _add_setting(p)
@@ -88,7 +90,7 @@ def register(groups) -> None:
     p.add_argument("--seed", type=int, default=None, help="evaluation seed (eval.seed)")
     p.add_argument("--greedy", action="store_true", help="argmax actions (default: sampled)")
     p.add_argument("--envs", type=positive_int, default=None, help="parallel envs (eval.num_envs)")
-    p.add_argument("--device", default="auto")
+    p.add_argument("--device", default="auto", help="auto | cpu | cuda[:N] (default auto)")
     p.add_argument(
         "--json",
         default=None,
@@ -227,16 +229,17 @@ def _train(args) -> int:
 
 def eval_config(args):
     """The config and the agent of `savn eval`."""
+    from savn.commands import device_arg
     from savn.config import load_config
     from savn.models import BASELINES
-    from savn.train import agent_from_checkpoint, resolve_device
+    from savn.train import agent_from_checkpoint
 
     extra = setting_overrides(args.setting)
     if args.sources is not None:
         extra.append(f"env.episode.num_sources={args.sources}")
     if args.sounds is not None:
         extra.append(f"sounds.split={args.sounds}")
-    device = resolve_device(args.device)
+    device = device_arg(args.device)
     if args.checkpoint:
         agent, run_cfg = agent_from_checkpoint(args.checkpoint, device)
         base = args.config if args.config else run_cfg
@@ -362,7 +365,9 @@ def _check_checkpoint_fits(agent, cfg, env) -> None:
 
 
 def cmd_eval(args) -> int:
-    from savn.evaluate import dataset_key, eval_env, evaluate
+    import os
+
+    from savn.evaluate import dataset_key, eval_dataset, eval_env, evaluate
     from savn.fileio import write_json
 
     cfg, agent, device = eval_config(args)
@@ -396,6 +401,7 @@ def cmd_eval(args) -> int:
     data_dir = Path(cfg.run_dir) / "episodes"
     if args.checkpoint and Path(args.checkpoint).is_dir():
         data_dir = Path(args.checkpoint) / "episodes"
+    dataset_file = eval_dataset(cfg, split, episodes, seed, data_dir)
     env = eval_env(cfg, split, episodes, seed, num_envs, data_dir)
     _check_checkpoint_fits(agent, cfg, env)
     t0 = time.perf_counter()
@@ -426,6 +432,13 @@ def cmd_eval(args) -> int:
     s.update(identity)
     s["episodes"] = int(s["episodes"])
     s["dataset_key"] = {k: v for k, v in key.items() if k != "hash"}
+    # The evaluation set's file, relative to the summary (`savn viz trajectory|failures`).
+    s["dataset_file"] = os.path.relpath(dataset_file.resolve(), out_json.parent.resolve())
+    s["env"] = cfg.env
+    if ckpt is not None:  # the frames the checkpoint was trained for (`savn table --paper`)
+        from savn.rl.checkpoint import load_checkpoint
+
+        s["train_frames"] = load_checkpoint(ckpt).get("frames")
     write_json(out_json, s)
     tag = " [privileged]" if agent.privileged else ""
     print(
@@ -438,12 +451,13 @@ def cmd_eval(args) -> int:
 
 
 def cmd_pretrain(args) -> int:
+    from savn.commands import device_arg
     from savn.pretrain import pretrain_extractor
-    from savn.train import resolve_device
 
+    device = device_arg(args.device)
     cfg = config_from_args(args, setting_overrides(args.setting))
     out = Path(args.out) if args.out else Path(cfg.run_dir) / "extractor"
-    res = pretrain_extractor(cfg, out, resolve_device(args.device), progress=not args.no_progress)
+    res = pretrain_extractor(cfg, out, device, progress=not args.no_progress)
     print(json.dumps(res["summary"], indent=2))
     return 0
 

@@ -130,7 +130,7 @@ def plot_failures(run_path, out, json_out=None) -> dict:
             row=run.row(eid),
         )
         ax.get_legend().remove()
-        ax.set_title(f"{head}\nepisode {eid}: {metrics_text(run.row(eid))}", fontsize=8)
+        ax.set_title(f"{head}\n{run.episode_label(eid)}: {metrics_text(run.row(eid))}", fontsize=8)
     other = len(cats["other"])
     fig.suptitle(
         f"{run.label}, {run.summary['setting']}: {n_fail} failures of {len(run.rows)} episodes "
@@ -144,7 +144,7 @@ def plot_failures(run_path, out, json_out=None) -> dict:
         "episodes": len(run.rows),
         "failures": n_fail,
         "counts": {c: len(v) for c, v in cats.items()},
-        "examples": chosen,
+        "examples": {c: {**f, "index": run.find(f["episode_id"])[0]} for c, f in chosen.items()},
     }
     if json_out:
         from savn.fileio import write_json

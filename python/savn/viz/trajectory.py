@@ -25,17 +25,26 @@ class EvalRun:
         if self.path.suffix == ".jsonl":
             self.path = self.path.with_suffix(".json")
         self.summary = read_summary(self.path)
-        for k in ("dataset", "env", "split"):
-            if k not in self.summary:
+        s = self.summary
+        # `savn eval` names its evaluation set `dataset_file` (relative to the summary) and
+        # its env in `env`; `savn reproduce` names the set `dataset`.
+        self.env = s.get("env") or (s.get("settings") or {}).get("env")
+        data = s.get("dataset_file") or s.get("dataset")
+        for k, v in (("dataset_file", data), ("env", self.env), ("split", s.get("split"))):
+            if v is None:
                 raise ConfigError(
-                    f"summary {self.path}: missing field `{k}`; trajectories need an "
-                    "evaluation recorded by `savn reproduce` (its rows hold the actions)"
+                    f"summary {self.path}: missing field `{k}`; trajectories need a summary "
+                    "written by `savn eval` or `savn reproduce`"
                 )
+        p = Path(data)
+        if not p.is_absolute() and (self.path.parent / p).is_file():
+            p = self.path.parent / p
+        self.dataset = p
         self.rows = {int(r["episode_id"]): r for r in read_rows(self.summary)}
         if self.rows and "actions" not in next(iter(self.rows.values())):
             raise ConfigError(
-                f"{self.path.with_suffix('.jsonl')}: rows have no `actions` field; record "
-                "the evaluation with `savn reproduce`"
+                f"{self.path.with_suffix('.jsonl')}: rows have no `actions` field (an "
+                "evaluation older than the recorded actions): evaluate it again with `savn eval`"
             )
         self._episodes = None
         self._scenes = None
@@ -50,24 +59,41 @@ class EvalRun:
         if self._episodes is None:
             from savn.trajectories import load_dataset
 
-            p = Path(self.summary["dataset"])
+            p = self.dataset
             if not p.is_file():
-                raise FileNotFoundError(f"summary {self.path}: dataset {p} not found")
-            self._episodes = {int(e["episode_id"]): e for e in load_dataset(p)["episodes"]}
+                raise FileNotFoundError(f"summary {self.path}: evaluation set {p} not found")
+            self._order = load_dataset(p)["episodes"]
+            self._episodes = {int(e["episode_id"]): e for e in self._order}
+            self._index = {int(e["episode_id"]): i for i, e in enumerate(self._order)}
         return self._episodes
+
+    def find(self, n: int, flag: str = "--episode") -> tuple[int, int]:
+        """(index, id) of the episode `n` names, an id or an index (`savn.episodes.find`)."""
+        from savn.episodes import find
+
+        self.episodes()
+        index, ep = find(self._order, n, flag, self.dataset)
+        return index, int(ep["episode_id"])
+
+    def episode_label(self, eid: int) -> str:
+        """`episode INDEX (id ID)` of episode id `eid`."""
+        from savn.episodes import label
+
+        self.episodes()
+        return label(self._index[eid], self._episodes[eid])
 
     def scenes(self) -> dict:
         if self._scenes is None:
             from savn.trajectories import scenes_by_id
 
-            self._scenes = scenes_by_id(self.summary["env"], self.summary["split"])
+            self._scenes = scenes_by_id(self.env, self.summary["split"])
         return self._scenes
 
     def episode(self, eid: int) -> dict:
         eps = self.episodes()
         if eid not in eps:
             raise ConfigError(
-                f"--episode {eid}: not in {self.summary['dataset']} (ids {min(eps)}..{max(eps)})"
+                f"--episode {eid}: not in {self.dataset} (ids {min(eps)}..{max(eps)})"
             )
         return eps[eid]
 
@@ -77,11 +103,15 @@ class EvalRun:
         return self.rows[eid]
 
     def states(self, eid: int) -> list[tuple[int, int]]:
+        """(node, heading) before each action and after the last: the recorded poses, or
+        (rows recorded without them) the actions replayed on the scene's graph."""
         from savn.trajectories import Navigator
 
+        r = self.row(eid)
+        if "poses" in r:
+            return [(int(p[0]), int(p[3])) for p in r["poses"]]
         ep = self.episode(eid)
         nav = Navigator(self.scenes()[ep["scene_id"]])
-        r = self.row(eid)
         st = r.get("start", ep["start"])
         return nav.replay(st["node"], st["heading"], [int(c) for c in r["actions"]])["states"]
 
@@ -131,13 +161,14 @@ def plot_trajectories(runs, episode: int, out, labels=None) -> Path:
     from savn.viz.scene import plot_scene
 
     evs = [EvalRun(r) for r in runs]
+    episode = evs[0].find(episode)[1]  # an id or an index: the id from here on
     ep = evs[0].episode(episode)
     for e in evs[1:]:
         other = e.episode(episode)
         if other["scene_id"] != ep["scene_id"] or other["start"] != ep["start"]:
             raise ConfigError(
                 f"--runs: {e.path} and {evs[0].path} were evaluated on different episodes "
-                f"(episode {episode}: scene {other['scene_id']} vs {ep['scene_id']})"
+                f"({evs[0].episode_label(episode)}: scene {other['scene_id']} vs {ep['scene_id']})"
             )
     scene = evs[0].scenes()[ep["scene_id"]]
     pos = scene.graph()["positions"]
@@ -154,7 +185,7 @@ def plot_trajectories(runs, episode: int, out, labels=None) -> Path:
         lines.append(f"{label}: {metrics_text(row)}")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
     ax.set_title(
-        f"episode {episode} in {scene.id}: geodesic {ep['geodesic_distance']:.1f} m, "
+        f"{evs[0].episode_label(episode)} in {scene.id}: geodesic {ep['geodesic_distance']:.1f} m, "
         f"{ep['optimal_actions']} optimal actions\n(o success, X stopped elsewhere, "
         "◆ timed out)",
         fontsize=9,
