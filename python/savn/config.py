@@ -257,10 +257,19 @@ def _section(name: str, cls, sec: Any):
     for k, v in sec.items():
         if k not in names:
             raise ConfigError(
-                f"config `{name}.{k}`: unknown key; expected one of: {', '.join(sorted(names))}"
+                f"config `{name}.{k}`: unknown key{_did_you_mean(k, names)}; expected one of: "
+                f"{', '.join(sorted(names))}"
             )
         kwargs[k] = _typed(f"{name}.{k}", v, getattr(defaults, k))
     return cls(**kwargs)
+
+
+def _did_you_mean(key: str, names) -> str:
+    """` (did you mean `x`?)` for the known name nearest a mistyped `key`, or nothing."""
+    import difflib
+
+    near = difflib.get_close_matches(str(key), [str(n) for n in names], n=1, cutoff=0.6)
+    return f" (did you mean `{near[0]}`?)" if near else ""
 
 
 def default_env() -> dict[str, Any]:
@@ -277,7 +286,8 @@ def _check_keys(d: dict, defaults: dict, where: str) -> None:
     for k, v in d.items():
         if k not in defaults:
             raise ConfigError(
-                f"config `{where}{k}`: unknown key; expected one of: {', '.join(sorted(defaults))}"
+                f"config `{where}{k}`: unknown key{_did_you_mean(k, defaults)}; expected one of: "
+                f"{', '.join(sorted(defaults))}"
             )
         if isinstance(v, dict) and isinstance(defaults[k], dict):
             _check_keys(v, defaults[k], f"{where}{k}.")
@@ -307,7 +317,8 @@ def from_dict(d: dict[str, Any]) -> Config:
     for k in d:
         if k not in known:
             raise ConfigError(
-                f"config `{k}`: unknown key; expected one of: {', '.join(sorted(known))}"
+                f"config `{k}`: unknown key{_did_you_mean(k, known)}; expected one of: "
+                f"{', '.join(sorted(known))}"
             )
     env = d.pop("env", {})
     if not isinstance(env, dict):
@@ -563,7 +574,7 @@ def read_yaml_mapping(p: Path) -> dict:
     """A config file's top-level mapping (an empty file: {}), checked and bounded."""
     p = Path(p)
     if not p.is_file():
-        raise FileNotFoundError(f"config file {p}: not found")
+        raise FileNotFoundError(f"config file {p}: not found{_configs_here()}")
     if p.stat().st_size > MAX_CONFIG_BYTES:
         raise ConfigError(
             f"config file {p}: {p.stat().st_size} bytes, more than the {MAX_CONFIG_BYTES} allowed"
@@ -574,6 +585,17 @@ def read_yaml_mapping(p: Path) -> dict:
     if not isinstance(base, dict):
         raise ConfigError(f"config file {p}: expected a mapping at the top level")
     return base
+
+
+def _configs_here() -> str:
+    """`; the configs that exist: ...` (in the working directory's configs/ and in that of
+    the source checkout this package runs from), for a missing config file's error."""
+    found: dict[str, str] = {}
+    for d in (Path("configs"), Path(__file__).resolve().parents[2] / "configs"):
+        if d.is_dir():
+            for f in sorted(d.glob("*.yaml")):
+                found.setdefault(f.name, str(f))
+    return f"; the configs that exist: {', '.join(found.values())}" if found else ""
 
 
 def _short(value: Any, n: int = 120) -> str:

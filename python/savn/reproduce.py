@@ -8,7 +8,7 @@ OUT/
   runs/{setting}/{agent}/seed{k}/  one `savn train` run directory; done.json once its frame
                                    budget is spent (a run without it is resumed from
                                    ckpt/latest.pt, or restarted if it never checkpointed)
-  episodes/                        the test sets, one per setting, shared by every agent
+  episodes/                        the evaluation sets (eval.split), one per setting, shared
   eval/{setting}/{agent}-seed{k}.json (+ .jsonl)  summaries and per-episode rows (actions,
                                    start room); done when the JSON exists and was measured on
                                    the run's final frame count
@@ -16,7 +16,7 @@ OUT/
 
 Learned agents are evaluated on their last checkpoint (the budget's end) unless training
 validated (`train.eval_every` > 0), then on ckpt/best.pt. Baselines are evaluated once per
-seed with that seed as their RNG seed, on the same test episodes.
+seed with that seed as their RNG seed, on the same episodes (the config's eval.split).
 """
 
 from __future__ import annotations

@@ -295,6 +295,96 @@ def markdown(agg: dict, paper: bool = False) -> str:
     return "\n".join(lines + notes) + "\n"
 
 
+# The report's protocol (paper.txt, "Experiments"), what `differences` compares against.
+REPORT = {
+    "scenes": "Replica's scanned scenes in SoundSpaces, 9 / 4 / 5 train / val / test",
+    "sounds": "ESC-50, 10 indoor classes, 387 one-second clips",
+    "split": "test",
+    "episodes": 1000,
+    "max_steps": 500,
+    # Its text states no frame budget; configs/report.yaml plans this many per run.
+    "frames": 30_000_000,
+}
+
+
+def _env_of(s: dict) -> dict:
+    """The env section a summary records (`env` of `savn reproduce` / `savn eval`, or the
+    `settings.env` of an older `savn eval`); {} when it records none."""
+    env = s.get("env")
+    if not isinstance(env, dict):
+        env = (s.get("settings") or {}).get("env") if isinstance(s.get("settings"), dict) else None
+    return env if isinstance(env, dict) else {}
+
+
+def _scenes_text(sc) -> str:
+    if not isinstance(sc, dict):
+        return "the core's default procedural scenes"
+    counts = "/".join(str(sc.get(k, "?")) for k in ("train", "val", "test"))
+    kinds = sc.get("kinds")
+    kinds = f", kinds {', '.join(map(str, kinds))}" if kinds else ""
+    return f"{sc.get('name', 'procedural')} (seed {sc.get('seed', 0)}; {counts} scenes{kinds})"
+
+
+def differences(summaries: list[dict]) -> list[str]:
+    """What the summaries' recorded settings differ in from the report's protocol (`REPORT`):
+    scenes, sounds, training budget, evaluation split / episodes / step limit; one line each,
+    naming the values recorded (several where the summaries disagree)."""
+
+    def values(f) -> list[str]:
+        out: list[str] = []
+        for s in summaries:
+            v = f(s)
+            if v is not None and v not in out:
+                out.append(v)
+        return out
+
+    lines = []
+    scenes = values(lambda s: _scenes_text(_env_of(s).get("scenes")))
+    lines.append(f"scenes: {'; '.join(scenes)}; the report: {REPORT['scenes']}")
+    banks = values(
+        lambda s: str(s["sounds"].get("bank")) if isinstance(s["sounds"], dict) else None
+    )
+    if banks != ["esc50"]:
+        named = [b + (" (savn's embedded synthetic bank)" if b == "synth" else "") for b in banks]
+        lines.append(f"sounds: {', '.join(named)}; the report: {REPORT['sounds']}")
+    budgets = {}
+    for s in summaries:
+        if s.get("train_frames") is not None:
+            budgets.setdefault(s["agent"], set()).add(int(s["train_frames"]))
+    if budgets:
+        text = ", ".join(
+            f"{a} {'/'.join(f'{f:,}' for f in sorted(v))}" for a, v in sorted(budgets.items())
+        )
+        lines.append(
+            f"budget: {text} training frames; the report states none (configs/report.yaml "
+            f"plans {REPORT['frames']:,} per run)"
+        )
+    elif any(not s.get("privileged", False) for s in summaries):
+        lines.append(
+            "budget: no summary records its training frames (summaries of `savn reproduce`, "
+            "or of `savn eval` since it records them, do)"
+        )
+    evals = values(lambda s: f"{s.get('split', '?')} split, {int(s['episodes'])} episodes")
+    want = f"{REPORT['split']} split, {REPORT['episodes']} episodes"
+    if evals != [want]:
+        lines.append(f"evaluation: {'; '.join(evals)}; the report: {want}")
+    steps = values(
+        lambda s: str(_env_of(s).get("max_steps")) if _env_of(s).get("max_steps") else None
+    )
+    if steps and steps != [str(REPORT["max_steps"])]:
+        lines.append(f"step limit: {', '.join(steps)}; the report: {REPORT['max_steps']}")
+    return lines
+
+
+def differences_markdown(summaries: list[dict]) -> str:
+    """`differences` as the paragraph `savn table --paper` prints above the table."""
+    head = (
+        "What differs from the report (so the numbers in parentheses are not a like-for-like "
+        "comparison):"
+    )
+    return "\n".join([head, *(f"- {x}" for x in differences(summaries))]) + "\n\n"
+
+
 def csv_text(agg: dict, paper: bool = False) -> str:
     settings = _order({s for a in agg.values() for s in a}, SETTING_ORDER)
     head = ["agent", "privileged"]

@@ -37,9 +37,17 @@ def register(groups) -> None:
     p.add_argument("--out", "-o", default=None, help="output file (.json.gz)")
     p.set_defaults(func=cmd_generate)
 
-    p = ep.add_parser("show", help="summarise a dataset and print one episode")
+    p = ep.add_parser(
+        "show",
+        help="summarise a dataset and print one episode",
+        description="Summarise a dataset and print one episode with its index (position in "
+        "the dataset) and its id (scene << 32 | index for a generated dataset); the viz "
+        "commands' --episode takes either.",
+    )
     p.add_argument("path", help="dataset file (.json.gz)")
-    p.add_argument("--index", type=nonneg_int, default=0, help="episode to print")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--index", type=nonneg_int, default=None, help="episode index (default 0)")
+    g.add_argument("--episode", type=nonneg_int, default=None, help="episode id or index")
     p.set_defaults(func=cmd_show)
 
     p = groups["viz"].add_parser(
@@ -50,13 +58,19 @@ def register(groups) -> None:
     )
     add_config_args(p)
     p.add_argument("--split", choices=["train", "val", "test"], default="train")
-    p.add_argument("--scene", type=nonneg_int, default=0, help="scene index within the split")
+    p.add_argument(
+        "--scene",
+        type=nonneg_int,
+        default=None,
+        help="scene index within the split (default: the --episode's scene, else 0)",
+    )
     p.add_argument("--dataset", default=None, help="draw an episode of this dataset")
     p.add_argument(
         "--episode",
         type=nonneg_int,
         default=None,
-        help="episode index in --dataset; without a dataset, the seed of the sampled episode",
+        help="episode id or index in --dataset (it must be on --scene when both are given); "
+        "without a dataset, the seed of the episode sampled on --scene",
     )
     p.add_argument("--out", "-o", default=None, help="PNG path")
     p.set_defaults(func=cmd_viz_scene)
@@ -131,13 +145,15 @@ def cmd_generate(args) -> int:
         print(f"  {sid}: {c}")
     from savn.sounds import CLASSES
 
-    _print_episode(ds["episodes"][0], CLASSES)
+    _print_episode(0, ds["episodes"][0], CLASSES)
     return 0
 
 
-def _print_episode(ep: dict, classes) -> None:
+def _print_episode(index: int, ep: dict, classes) -> None:
+    from savn.episodes import label
+
     print(
-        f"episode {ep['episode_id']} in {ep['scene_id']}: start node {ep['start']['node']} "
+        f"{label(index, ep)} in {ep['scene_id']}: start node {ep['start']['node']} "
         f"heading {ep['start']['heading']}, geodesic {ep['geodesic_distance']:.1f} m, "
         f"optimal {ep['optimal_actions']} actions"
     )
@@ -156,8 +172,12 @@ def cmd_show(args) -> int:
 
     ds = episodes.load(args.path)
     eps = ds["episodes"]
-    if not 0 <= args.index < len(eps):
-        raise ValueError(f"--index: expected 0..{len(eps) - 1}, got {args.index}")
+    if args.episode is not None:
+        index = episodes.find(eps, args.episode, "--episode", args.path)[0]
+    else:
+        index = 0 if args.index is None else args.index
+        if not 0 <= index < len(eps):
+            raise ValueError(f"--index: expected 0..{len(eps) - 1}, got {index}")
     geo = np.array([e["geodesic_distance"] for e in eps])
     print(
         f"{args.path}: {len(eps)} episodes, split {ds['split']}, {ds['num_sources']} sources, "
@@ -167,7 +187,7 @@ def cmd_show(args) -> int:
     print(f"  scenes: {len({e['scene_id'] for e in eps})}")
     from savn.sounds import CLASSES
 
-    _print_episode(eps[args.index], CLASSES)
+    _print_episode(index, eps[index], CLASSES)
     return 0
 
 
@@ -178,30 +198,32 @@ def cmd_viz_scene(args) -> int:
 
     cfg = config_from_args(args)
     scenes = episodes.scene_set(cfg, args.split)
-    if not 0 <= args.scene < len(scenes):
+    if args.scene is not None and not 0 <= args.scene < len(scenes):
         raise ValueError(f"--scene: expected 0..{len(scenes) - 1} for split {args.split}")
-    scene = scenes[args.scene]
+    scene = scenes[args.scene or 0]
     episode = None
     if args.dataset:
         eps = episodes.load(args.dataset)["episodes"]
         if args.episode is not None:
-            if args.episode >= len(eps):
+            index, episode = episodes.find(eps, args.episode, "--episode", args.dataset)
+            at = [k for k, s in enumerate(scenes) if s.id == episode["scene_id"]]
+            if not at:
                 raise ValueError(
-                    f"--episode: expected an index in 0..{len(eps) - 1} of {args.dataset}, "
-                    f"got {args.episode}"
+                    f"--episode {args.episode}: {episodes.label(index, episode)} is on scene "
+                    f"{episode['scene_id']}, which is not in split {args.split} (--split)"
                 )
-            episode = eps[args.episode]
+            if args.scene is not None and at[0] != args.scene:
+                raise ValueError(
+                    f"--scene {args.scene} ({scene.id}) and --episode {args.episode} disagree: "
+                    f"{episodes.label(index, episode)} is on scene {at[0]} "
+                    f"({episode['scene_id']}); give one of them"
+                )
+            scene = scenes[at[0]]
         else:
             episode = next((e for e in eps if e["scene_id"] == scene.id), None)
-        if episode is not None and episode["scene_id"] != scene.id:
-            scene = next((s for s in scenes if s.id == episode["scene_id"]), None)
-            if scene is None:
-                raise ValueError(
-                    f"episode's scene {episode['scene_id']} is not in split {args.split}"
-                )
     else:
         seed = args.episode if args.episode is not None else cfg.episodes.seed
-        episode = episodes.sample(cfg, args.split, 1, seed, scene=args.scene)[0]
+        episode = episodes.sample(cfg, args.split, 1, seed, scene=args.scene or 0)[0]
     out = Path(args.out) if args.out else Path(cfg.run_dir) / "viz" / f"{scene.id}.png"
     bank = sound_inputs(cfg, args.split)[0]
     save_scene_png(scene, out, episode, bank.classes)

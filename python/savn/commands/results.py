@@ -19,7 +19,8 @@ def register(groups) -> None:
         help="the report's Table I end to end (pretrain, train, evaluate, tabulate)",
         description="Pre-train the extractor per sound split, train every learned agent in "
         "every setting and seed (run directories under OUT/runs), evaluate them and the "
-        "baselines on the test split, and write OUT/table.md, table.csv and breakdown.md. "
+        "baselines on the config's eval.split (val by default; configs/report.yaml sets test, "
+        "the report's protocol), and write OUT/table.md, table.csv and breakdown.md. "
         "Resumable: a finished pre-training, run or evaluation is not redone; an unfinished run "
         "resumes from its last checkpoint.",
     )
@@ -37,7 +38,10 @@ def register(groups) -> None:
         help=f"default: {' '.join(DEFAULT_AGENTS)}",
     )
     p.add_argument(
-        "--episodes", type=positive_int, default=None, help="test episodes (eval.episodes)"
+        "--episodes",
+        type=positive_int,
+        default=None,
+        help="evaluation episodes (eval.episodes) on eval.split",
     )
     p.add_argument("--out", "-o", required=True, help="output folder")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda[:N]")
@@ -53,7 +57,12 @@ def register(groups) -> None:
         "of a cell.",
     )
     p.add_argument("paths", nargs="+", help="summary JSON files or folders")
-    p.add_argument("--paper", action="store_true", help="the report's numbers in parentheses")
+    p.add_argument(
+        "--paper",
+        action="store_true",
+        help="the report's numbers in parentheses, and above the table what these "
+        "evaluations' recorded settings differ in from the report (scenes, sounds, budget)",
+    )
     p.add_argument("--csv", default=None, help="also write the table as CSV here")
     p.add_argument("--out", "-o", default=None, help="write the Markdown here (default: print)")
     p.add_argument(
@@ -69,12 +78,17 @@ def register(groups) -> None:
         help="several agents' paths on one test episode (PNG)",
         description="The top-down map of the episode's scene (as `savn viz scene`) with each "
         "agent's path, where it stopped, the sources by class, the target and the shortest "
-        "path. --runs are evaluation summaries (JSON from `savn reproduce`, whose JSONL rows "
-        "hold each episode's actions).",
+        "path. --runs are evaluation summaries (JSON of `savn eval` or `savn reproduce`, whose "
+        "JSONL rows hold each episode's actions and poses) of the same evaluation set.",
     )
     p.add_argument("--runs", nargs="+", required=True, help="evaluation summary JSON files")
     p.add_argument("--labels", nargs="*", default=None, help="legend labels, one per run")
-    p.add_argument("--episode", type=int, required=True, help="episode id")
+    p.add_argument(
+        "--episode",
+        type=nonneg_int,
+        required=True,
+        help="episode id or index in the evaluation set (`savn episodes show` prints both)",
+    )
     p.add_argument("--out", "-o", default="trajectory.png")
     p.set_defaults(func=cmd_trajectory)
 
@@ -85,7 +99,7 @@ def register(groups) -> None:
         "target; timed out oscillating (revisits and in-place turns); walked to a distractor "
         "(ended next to a distractor). Draws one example of each with the counts.",
     )
-    p.add_argument("run", help="evaluation summary JSON (from `savn reproduce`)")
+    p.add_argument("run", help="evaluation summary JSON (of `savn eval` or `savn reproduce`)")
     p.add_argument("--out", "-o", default="failures.png")
     p.add_argument("--json", default=None, help="also write the counts and selections as JSON")
     p.set_defaults(func=cmd_failures)
@@ -120,7 +134,9 @@ def register(groups) -> None:
     )
     add_config_args(p)
     p.add_argument("--checkpoint", required=True, help="policy checkpoint or run directory")
-    p.add_argument("--episode", type=nonneg_int, default=0, help="episode id in the test set")
+    p.add_argument(
+        "--episode", type=nonneg_int, default=0, help="episode id or index in the evaluation set"
+    )
     p.add_argument(
         "--episodes", type=positive_int, default=None, help="size of the test set (eval.episodes)"
     )
@@ -133,6 +149,9 @@ def register(groups) -> None:
 
 
 def cmd_reproduce(args) -> int:
+    from savn.commands import device_arg
+
+    device_arg(args.device)  # checked here: the error names --device
     from savn.reproduce import Reproduction
 
     r = Reproduction(
@@ -163,6 +182,8 @@ def cmd_table(args) -> int:
         print(f"savn: skipped {path}: {why}", file=sys.stderr)
     agg = table.aggregate(sums)
     md = table.markdown(agg, paper=args.paper)
+    if args.paper:
+        md = table.differences_markdown(sums) + md
     if args.breakdown:
         md += "\n" + table.breakdown_markdown(table.breakdown(sums))
     if args.out:
@@ -199,6 +220,9 @@ def cmd_failures(args) -> int:
 
 
 def cmd_tsne(args) -> int:
+    from savn.commands import device_arg
+
+    device_arg(args.device)  # checked here: the error names --device
     from savn.viz.tsne import plot_tsne
 
     res = plot_tsne(
@@ -224,6 +248,9 @@ def cmd_tsne(args) -> int:
 
 
 def cmd_episode(args) -> int:
+    from savn.commands import device_arg
+
+    device_arg(args.device)  # checked here: the error names --device
     from savn.viz.episode import render_episode
 
     res = render_episode(

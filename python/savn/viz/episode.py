@@ -14,8 +14,6 @@ from pathlib import Path
 
 import numpy as np
 
-from savn import ConfigError
-
 ACTION_NAMES = ("Stop", "Forward", "Left", "Right")
 FRAME_SIZE = (12.0, 6.5)  # inches
 FRAME_DPI = 80
@@ -23,19 +21,15 @@ SHEET_FRAMES = 8
 
 
 def single_episode_env(cfg, split: str, dataset_path, index: int):
-    """A one-env batch that plays the episode with id `index` of a dataset (written alone to
-    a temporary dataset file)."""
+    """A one-env batch that plays the episode `index` (its id or its index) of a dataset
+    (written alone to a temporary dataset file)."""
     from savn.config import load_config
     from savn.envs import make_vector_env
+    from savn.episodes import find
     from savn.trajectories import load_dataset
 
     ds = load_dataset(dataset_path)
-    eps = [e for e in ds["episodes"] if int(e["episode_id"]) == int(index)]
-    if not eps:
-        ids = [int(e["episode_id"]) for e in ds["episodes"]]
-        raise ConfigError(
-            f"--episode {index}: no such episode id in {dataset_path} (ids {min(ids)}..{max(ids)})"
-        )
+    eps = [find(ds["episodes"], index, "--episode", dataset_path)[1]]  # an id or an index
     tmp = Path(tempfile.mkdtemp(prefix="savn-episode-")) / "episode.json.gz"
     with gzip.open(tmp, "wt") as f:
         json.dump({**ds, "episodes": eps}, f)
