@@ -76,9 +76,9 @@ def _raises(fn) -> bool:
     return False
 
 
-# check_env_config does not run the episode section's checks (they run when an env is built):
-# a negative episode.min_spacing / source_height passes it (test_negative_episode_metres_...).
-NEGATIVE_OK_IN_CHECK = {"episode.min_spacing", "episode.source_height"}
+# The episode section's metres, once checked only when an env was built (#35 found a negative
+# one passing check_env_config); now checked with the rest of the config.
+EPISODE_METRES = {"episode.min_spacing", "episode.source_height", "episode.min_geodesic"}
 
 
 @given(field=st.sampled_from(ENV_FIELDS), value=numbers)
@@ -92,15 +92,14 @@ def test_env_config_values_raise_config_errors(field, value):
         cur = cur.setdefault(k, {})
     cur[last] = value
     raised = _raises(lambda: _sim.check_env_config(json.dumps(env)))
-    if _not_a_number(value) or (value < 0 and field not in NEGATIVE_OK_IN_CHECK):
+    if _not_a_number(value) or value < 0:
         assert raised, f"env.{field} = {value!r} accepted"
 
 
-@pytest.mark.xfail(strict=True, reason="BUG (#35): config validation skips the episode checks")
-@pytest.mark.parametrize("field", sorted(NEGATIVE_OK_IN_CHECK))
+@pytest.mark.parametrize("field", sorted(EPISODE_METRES))
 def test_negative_episode_metres_are_rejected_by_the_config_check(field):
-    """A negative episode.min_spacing / source_height passes `check_env_config` (which
-    `load_config` runs) and is named only when an env is built."""
+    """A negative episode.min_spacing / source_height / min_geodesic is named by
+    `check_env_config` (which `load_config` runs), not only when an env is built."""
     key = field.split(".")[1]
     with pytest.raises(savn.ConfigError, match=field):
         _sim.check_env_config(json.dumps({"episode": {key: -1.0}}))
@@ -152,14 +151,13 @@ def test_python_config_values_raise_config_errors(section, key, value):
     assert raised == must, f"{name} = {value!r}: {'accepted' if must else 'rejected'}"
 
 
-@pytest.mark.xfail(strict=True, reason="BUG (#35): +inf passes the `> 0` / `>= 0` checks")
 @pytest.mark.parametrize(
     "key", ["ppo.lr", "ppo.adam_eps", "ppo.value_coef", "ppo.entropy_coef", "model.alpha"]
 )
 def test_infinite_ppo_numbers_are_rejected(key):
-    """An infinite learning rate, Adam epsilon or loss coefficient is accepted by
-    `load_config` (config.py checks `not v > 0` / `not v >= 0`, which +inf passes) and turns
-    the first update's parameters into NaN instead of naming the field."""
+    """An infinite learning rate, Adam epsilon or loss coefficient is named by `load_config`
+    (+inf passed its `not v > 0` / `not v >= 0` checks before #34's finite rule) instead of
+    turning the first update's parameters into NaN."""
     section, field = key.split(".")
     with pytest.raises(savn.ConfigError, match=key):
         load_config({section: {field: float("inf")}})

@@ -119,6 +119,7 @@ impl EnvConfig {
             return Err(SimError::config("max_steps", "expected at least 1"));
         }
         self.nav.check()?;
+        self.episode.check_fields()?;
         self.scenes.check()?;
         self.vision.check()?;
         self.audio.check()?;

@@ -120,6 +120,7 @@ impl Default for EpisodeConfig {
 }
 
 impl EpisodeConfig {
+    /// Every check, the number of sources against the bank's classes included.
     pub fn check(&self, num_classes: usize) -> Result<()> {
         if self.num_sources == 0 || self.num_sources as usize > num_classes {
             return Err(SimError::config(
@@ -128,6 +129,17 @@ impl EpisodeConfig {
                     "expected 1..={num_classes} (at most one source per class), got {}",
                     self.num_sources
                 ),
+            ));
+        }
+        self.check_fields()
+    }
+
+    /// The checks that need no sound bank (run with the rest of the env config's).
+    pub fn check_fields(&self) -> Result<()> {
+        if self.num_sources == 0 {
+            return Err(SimError::config(
+                "episode.num_sources",
+                "expected at least 1",
             ));
         }
         if !(self.min_spacing.is_finite() && self.min_spacing >= 0.0) {
