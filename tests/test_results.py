@@ -350,6 +350,9 @@ def test_table_reproduces_known_means_and_stds(tmp_path):
     assert rows["random-perfect-stop"]["privileged"] == "1"
     assert float(rows["random-perfect-stop"]["2-heard/SPL_std"]) == pytest.approx(0.0)
     md = (tmp_path / "t.md").read_text()
+    # --paper: what differs from the report above the table (tests/test_newcomer.py), then it.
+    assert md.startswith("What differs from the report")
+    md = md[md.index("| agent") :]
     assert "random-perfect-stop †" in md
     assert "20.0 ± 10.0 (12.8)" in md
     head = md.splitlines()[0]

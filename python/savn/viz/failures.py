@@ -144,7 +144,7 @@ def plot_failures(run_path, out, json_out=None) -> dict:
         "episodes": len(run.rows),
         "failures": n_fail,
         "counts": {c: len(v) for c, v in cats.items()},
-        "examples": {c: {**f, "index": run.find(f["episode_id"])[0]} for c, f in chosen.items()},
+        "examples": {c: {**f, "index": run.index_of(f["episode_id"])} for c, f in chosen.items()},
     }
     if json_out:
         from savn.fileio import write_json

@@ -75,6 +75,11 @@ class EvalRun:
         index, ep = find(self._order, n, flag, self.dataset)
         return index, int(ep["episode_id"])
 
+    def index_of(self, eid: int) -> int:
+        """The index in the evaluation set of the episode with id `eid`."""
+        self.episodes()
+        return self._index[eid]
+
     def episode_label(self, eid: int) -> str:
         """`episode INDEX (id ID)` of episode id `eid`."""
         from savn.episodes import label
