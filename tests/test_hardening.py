@@ -245,7 +245,9 @@ def test_cli_errors_are_messages_not_tracebacks(dataset, tmp_path, capsys):
     assert "savn: error:" in capsys.readouterr().err
     rc = cli.main(["viz", "scene", "--split", "val", "--dataset", str(dataset), "--episode", "999"])
     assert rc == 1
-    assert "--episode: expected an index in 0..23" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    # An --episode is an index or an id (#32): the message names both ranges.
+    assert "--episode 999: no such episode index or id" in err and "indices 0..23" in err
 
 
 # --- closed and shared envs ----------------------------------------------------------------
