@@ -21,7 +21,7 @@ fn batch() -> &'static Mutex<Batch> {
             sensors: vec!["pose".into()],
             ..EnvConfig::default()
         };
-        cfg.scenes.train = 2;
+        cfg.scenes.train = 2.into();
         let scenes = cfg
             .scenes
             .build("train")

@@ -314,6 +314,7 @@ def from_dict(d: dict[str, Any]) -> Config:
         got = "null" if env is None else type(env).__name__
         raise ConfigError(f"config `env`: expected a mapping (a section), got {got}")
     _check_keys(env, default_env(), "env.")
+    env = resolve_scene_files(env, Path.cwd())
     kwargs: dict[str, Any] = {"env": env}
     for name, cls in SECTIONS.items():
         kwargs[name] = _section(name, cls, d.pop(name, {}))
@@ -479,8 +480,86 @@ def load_config(
         base = {}
     else:
         base = read_yaml_mapping(Path(path))
+        if isinstance(base.get("env"), dict):
+            # A config file's scene files are relative to the file's folder; `--set` values
+            # and dicts are relative to the working directory (`from_dict`).
+            base["env"] = anchor_scene_files(base["env"], Path(path).parent)
     base = apply_overrides(base, overrides)
     return from_dict(base)
+
+
+SCENE_SPLITS = ("train", "val", "test")
+_GLOB_CHARS = re.compile(r"[*?\[]")
+
+
+def anchor_scene_files(env: dict, folder: Path) -> dict:
+    """`env` with the relative entries of its scene file lists joined to `folder` (a config
+    file's), nothing checked yet: `--set` may still replace them (`resolve_scene_files`
+    checks and expands what is left). Returns a copy where anything changes."""
+    import os
+
+    scenes = env.get("scenes")
+    if not isinstance(scenes, dict):
+        return env
+    out = dict(scenes)
+    for split in SCENE_SPLITS:
+        entries = scenes.get(split)
+        if isinstance(entries, list):
+            out[split] = [
+                os.path.normpath(Path(folder) / Path(e).expanduser())
+                if isinstance(e, str) and e.strip()
+                else e
+                for e in entries
+            ]
+    return {**env, "scenes": out}
+
+
+def resolve_scene_files(env: dict, folder: Path) -> dict:
+    """`env` with the scene file lists of `env.scenes.{train,val,test}` (`scenes.name:
+    files`) made absolute: a relative entry is relative to `folder`; an entry naming an
+    existing file is that file; otherwise an entry with `*`, `?` or `[` is a glob (`**`
+    recursive), replaced by the files it matches sorted by path. A pattern matching nothing
+    or a missing file is a ConfigError naming the entry (`env.scenes.train[2]`) and the path.
+    Already absolute lists come back unchanged, so a run's saved config resolves to itself.
+    Symbolic links are kept as named. Returns a copy where anything changes; values of other
+    types are left for the core to name."""
+    import glob
+    import os
+
+    scenes = env.get("scenes")
+    if not isinstance(scenes, dict):
+        return env
+    out = dict(scenes)
+    for split in SCENE_SPLITS:
+        entries = scenes.get(split)
+        if not isinstance(entries, list):
+            continue
+        files: list[Any] = []
+        for k, entry in enumerate(entries):
+            if not isinstance(entry, str) or not entry.strip():
+                files.append(entry)  # the core names the type or the empty path
+                continue
+            where = f"config `env.scenes.{split}[{k}]`"
+            p = Path(entry).expanduser()
+            p = p if p.is_absolute() else Path(folder) / p
+            full = os.path.normpath(os.path.abspath(p))
+            if os.path.isfile(full):
+                files.append(full)
+            elif _GLOB_CHARS.search(entry):
+                found = sorted(
+                    os.path.normpath(os.path.abspath(m))
+                    for m in glob.glob(full, recursive=True)
+                    if os.path.isfile(m)
+                )
+                if not found:
+                    raise ConfigError(f"{where}: the pattern {entry!r} ({full}) matches no file")
+                files.extend(found)
+            elif os.path.exists(full):
+                raise ConfigError(f"{where}: {full} is not a file; expected a scene JSON file")
+            else:
+                raise ConfigError(f"{where}: {full}: no such file; expected a scene JSON file")
+        out[split] = files
+    return {**env, "scenes": out}
 
 
 def apply_overrides(base: dict, overrides) -> dict:

@@ -734,24 +734,27 @@ fn next_episode(
     }
 }
 
-/// Generates the scenes of `cfg.split` of `cfg.scenes` with their graphs (in parallel; the
-/// result does not depend on the thread count).
+/// The scenes of `split` of `cfg.scenes` with their graphs: generated (procedural) or read
+/// from their files (every file of the set is read and checked, see
+/// `SceneSetConfig::load_files`); graphs are built in parallel and the result does not depend
+/// on the thread count.
 pub fn build_scenes(cfg: &EnvConfig, split: &str) -> Result<Vec<Arc<SceneEntry>>> {
     cfg.scenes.check()?;
-    let ids = cfg.scenes.split_ids(split)?;
-    if ids.is_empty() {
+    if cfg.scenes.split_indices(split)?.is_empty() {
         return Err(SimError::config(
             format!("scenes.{split}"),
             "expected at least one scene in the split",
         ));
     }
-    ids.into_par_iter()
-        .map(|(i, _)| {
-            let scene = cfg.scenes.build_one(i)?;
+    let scenes = cfg.scenes.build(split)?;
+    let entries: Vec<Result<Arc<SceneEntry>>> = scenes
+        .into_par_iter()
+        .map(|scene| {
             let graph = NavGraph::build(&scene, &cfg.nav)?;
             Ok(Arc::new(SceneEntry { scene, graph }))
         })
-        .collect()
+        .collect();
+    entries.into_iter().collect()
 }
 
 /// Where a batch over `scenes` (the scenes of `cfg.split`) gets its episodes: the dataset file

@@ -77,7 +77,7 @@ fn small_cfg() -> EnvConfig {
         split: "val".into(),
         ..EnvConfig::default()
     };
-    cfg.scenes.val = 2;
+    cfg.scenes.val = 2.into();
     cfg
 }
 

@@ -400,10 +400,16 @@ fn sensor_names<'py>(py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
     PyList::new(py, crate::sensors::SENSOR_NAMES)
 }
 
-/// Validates an env configuration (JSON); raises ConfigError naming the field.
+/// Validates an env configuration (JSON); raises ConfigError naming the field. Scene files
+/// (`scenes.name: files`) are read and validated too, so a bad one is named when the config
+/// is loaded rather than when an env is built.
 #[pyfunction]
-fn check_env_config(config_json: &str) -> PyResult<()> {
-    EnvConfig::from_json(config_json).py_err().map(|_| ())
+fn check_env_config(py: Python<'_>, config_json: &str) -> PyResult<()> {
+    let cfg = EnvConfig::from_json(config_json).py_err()?;
+    if cfg.scenes.is_files() {
+        super::run_long(py, || cfg.scenes.load_files().map(|_| ()))?;
+    }
+    Ok(())
 }
 
 /// The default env configuration as JSON (every field, with its default).
