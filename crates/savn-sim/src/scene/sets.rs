@@ -505,8 +505,10 @@ mod tests {
         let mut c = files(&["a"], &["b"], &["c"]);
         c.test = SplitScenes::Count(5);
         assert_eq!(field(c), "scenes.test");
-        let mut p = SceneSetConfig::default();
-        p.val = SplitScenes::Files(vec!["x".into()]);
+        let p = SceneSetConfig {
+            val: SplitScenes::Files(vec!["x".into()]),
+            ..SceneSetConfig::default()
+        };
         assert_eq!(field(p), "scenes.val");
         // A missing file is named by its entry when the files are read.
         match files(&["/nonexistent/a.json"], &["b"], &["c"]).load_files() {
