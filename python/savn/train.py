@@ -419,10 +419,12 @@ class Trainer:
         world = self.dist.world_size
         if world == 1 or env_value(cfg, "scenes.num_shards") != 1:
             return cfg
-        if env_value(cfg, "scenes.train") < world:
+        train = env_value(cfg, "scenes.train")  # a count, or a list of scene files
+        n_train = len(train) if isinstance(train, list) else train
+        if n_train < world:
             if self.dist.is_main:
                 print(
-                    f"savn: note: {env_value(cfg, 'scenes.train')} train scenes for {world} "
+                    f"savn: note: {n_train} train scenes for {world} "
                     "ranks: every rank trains on every scene (with its own seed)"
                 )
             return cfg
