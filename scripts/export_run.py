@@ -3,8 +3,8 @@ session (or a fresh machine) builds on them without the run directories: the res
 metrics.jsonl, eval.jsonl and the evaluation summaries and per-episode JSONL under eval/.
 Never checkpoints, TensorBoard events, episode sets or audio.
 
-    python scripts/export_run.py results/15-learning-cheaply runs/abl-base runs/abl-warm48k
-    python scripts/export_run.py results/15-learning-cheaply --summary runs/rps/x.json
+    python scripts/export_run.py results/30-learning-cheaply runs/abl-base runs/abl-warm48k
+    python scripts/export_run.py results/30-learning-cheaply --summary runs/rps/x.json
 
 A run directory must hold config.yaml and metrics.jsonl; a file over 4 MB is refused (results/
 is for small outputs); an existing destination is replaced only with --force."""
@@ -48,7 +48,7 @@ def export_run(run: Path, dest: Path, force: bool) -> list[Path]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("dest", help="results folder, e.g. results/15-learning-cheaply")
+    ap.add_argument("dest", help="results folder, e.g. results/30-learning-cheaply")
     ap.add_argument("runs", nargs="*", help="run directories")
     ap.add_argument("--summary", nargs="*", default=[], help="baseline summary JSON files")
     ap.add_argument("--force", action="store_true", help="replace existing exports")
