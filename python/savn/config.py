@@ -509,6 +509,20 @@ def anchor_scene_files(env: dict, folder: Path) -> dict:
     checks and expands what is left). Returns a copy where anything changes."""
     import os
 
+    return _map_scene_lists(
+        env,
+        lambda split, entries: [
+            os.path.normpath(Path(folder) / Path(e).expanduser())
+            if isinstance(e, str) and e.strip()
+            else e
+            for e in entries
+        ],
+    )
+
+
+def _map_scene_lists(env: dict, fn) -> dict:
+    """`env` with each list under `env.scenes.{train,val,test}` replaced by `fn(split, list)`
+    (a copy; `env` itself when it has no scenes mapping)."""
     scenes = env.get("scenes")
     if not isinstance(scenes, dict):
         return env
@@ -516,12 +530,7 @@ def anchor_scene_files(env: dict, folder: Path) -> dict:
     for split in SCENE_SPLITS:
         entries = scenes.get(split)
         if isinstance(entries, list):
-            out[split] = [
-                os.path.normpath(Path(folder) / Path(e).expanduser())
-                if isinstance(e, str) and e.strip()
-                else e
-                for e in entries
-            ]
+            out[split] = fn(split, entries)
     return {**env, "scenes": out}
 
 
@@ -537,14 +546,7 @@ def resolve_scene_files(env: dict, folder: Path) -> dict:
     import glob
     import os
 
-    scenes = env.get("scenes")
-    if not isinstance(scenes, dict):
-        return env
-    out = dict(scenes)
-    for split in SCENE_SPLITS:
-        entries = scenes.get(split)
-        if not isinstance(entries, list):
-            continue
+    def resolve(split: str, entries: list) -> list:
         files: list[Any] = []
         for k, entry in enumerate(entries):
             if not isinstance(entry, str) or not entry.strip():
@@ -569,8 +571,9 @@ def resolve_scene_files(env: dict, folder: Path) -> dict:
                 raise ConfigError(f"{where}: {full} is not a file; expected a scene JSON file")
             else:
                 raise ConfigError(f"{where}: {full}: no such file; expected a scene JSON file")
-        out[split] = files
-    return {**env, "scenes": out}
+        return files
+
+    return _map_scene_lists(env, resolve)
 
 
 def apply_overrides(base: dict, overrides) -> dict:

@@ -64,17 +64,9 @@ class PPO:
         entropy = masked_mean(dist.entropy(), w)
         loss = pg_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
         terms = {"pg_loss": pg_loss, "value_loss": value_loss, "entropy": entropy}
-        if cfg.stop_coef > 0:
-            stop_loss = masked_mean(stop_loss_of(out, mb["on_target"]), w)
-            loss = loss + cfg.stop_coef * stop_loss
-            terms["stop_loss"] = stop_loss
-        if getattr(self.policy, "goal_head", None) is not None:
-            goal_loss = masked_mean(self.policy.goal_loss(out, mb["obs"]["goal"]), w)
-            loss = loss + self.policy.goal_coef * goal_loss
-            terms["goal_loss"] = goal_loss
-        for name, term in self.policy.aux_losses(out, mb["obs"], mb["valid"]).items():
-            loss = loss + term
-            terms[name] = term
+        head = getattr(self.policy, "goal_head", None)
+        goal_coef = self.policy.goal_coef if head is not None else None
+        loss = self._target_terms(out, mb, w, goal_coef, loss, terms)
         with torch.no_grad():
             log_ratio = logp - mb["logprobs"]
             terms["approx_kl"] = masked_mean((ratio - 1.0) - log_ratio, w)
@@ -87,18 +79,27 @@ class PPO:
         agent's own regulariser; no PPO term, so the actor's moves and the critic get no
         gradient."""
         out = self.forward(mb["obs"], mb["h0"], mb["first"])
-        w = mb["valid"].float()
-        goal_loss = masked_mean(self.policy.goal_loss(out, mb["obs"]["goal"]), w)
-        loss = goal_coef * goal_loss
-        terms = {"goal_loss": goal_loss}
-        if self.cfg.stop_coef > 0:
+        terms: dict = {}
+        loss = self._target_terms(out, mb, mb["valid"].float(), goal_coef, 0.0, terms)
+        return loss, {k: float(t.detach()) for k, t in terms.items()}
+
+    def _target_terms(self, out, mb: dict, w, goal_coef, loss, terms: dict):
+        """`loss` plus the terms both losses share — the stop loss (ppo.stop_coef), the goal
+        head's (`goal_coef`, None: no goal head) and the agent's own — each also put in
+        `terms`."""
+        cfg = self.cfg
+        if cfg.stop_coef > 0:
             stop_loss = masked_mean(stop_loss_of(out, mb["on_target"]), w)
-            loss = loss + self.cfg.stop_coef * stop_loss
+            loss = loss + cfg.stop_coef * stop_loss
             terms["stop_loss"] = stop_loss
+        if goal_coef is not None:
+            goal_loss = masked_mean(self.policy.goal_loss(out, mb["obs"]["goal"]), w)
+            loss = loss + goal_coef * goal_loss
+            terms["goal_loss"] = goal_loss
         for name, term in self.policy.aux_losses(out, mb["obs"], mb["valid"]).items():
             loss = loss + term
             terms[name] = term
-        return loss, {k: float(t.detach()) for k, t in terms.items()}
+        return loss
 
     def update(self, storage, update: int, generator: torch.Generator) -> dict:
         cfg = self.cfg
